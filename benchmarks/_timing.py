@@ -1,0 +1,27 @@
+"""Median timing and ratio printing shared by the benchmark scripts."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+
+def median_time_s(fn: Callable[[], object], repeat: int = 30, number: int = 1) -> float:
+    """Median wall time (s) of ``number`` calls of ``fn``, over ``repeat`` rounds, after one warm-up."""
+    fn()
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        for _ in range(number):
+            fn()
+        times.append((time.perf_counter() - t0) / number)
+    times.sort()
+    return times[len(times) // 2]
+
+
+def report(name: str, ours_s: float, baseline_s: float, baseline: str) -> None:
+    """One line: our median, the baseline's, and the speed-up ratio (baseline / ours)."""
+    print(
+        f"{name:<34} ours {ours_s * 1e6:10.1f} us   {baseline:<28} {baseline_s * 1e6:10.1f} us"
+        f"   speed-up x{baseline_s / ours_s:6.2f}"
+    )

@@ -1,0 +1,23 @@
+"""The exceptions visuoteach raises on bad input.
+
+Every error the library raises for input it cannot use derives from :class:`VisuoteachError`, so the
+command line can turn it into a one-line message and a non-zero exit code. Errors about values (a
+degenerate point set, a NaN pose) also derive from :class:`ValueError`, so plain Python callers can catch
+them the ordinary way.
+"""
+
+
+class VisuoteachError(Exception):
+    """Base class of every error visuoteach raises on input it cannot use."""
+
+
+class InvalidInputError(VisuoteachError, ValueError):
+    """A value is malformed: wrong shape, NaN or infinite entries, not a rigid transform."""
+
+
+class DegenerateInputError(InvalidInputError):
+    """The input is well formed but does not determine the answer (too few or collinear points)."""
+
+
+class DataNotFoundError(VisuoteachError, FileNotFoundError):
+    """A file or data folder that the call needs does not exist."""

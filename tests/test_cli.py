@@ -1,0 +1,78 @@
+"""The command line: version, doctor, and one-line errors with trustworthy exit codes."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import click
+import pytest
+
+import visuoteach
+from visuoteach.cli import main
+from visuoteach.cli._app import app
+from visuoteach.errors import InvalidInputError
+
+
+def test_version(capsys):
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out.strip() == f"visuoteach {visuoteach.__version__}"
+
+
+def test_no_arguments_prints_help(capsys):
+    assert main([]) == 0
+    assert "doctor" in capsys.readouterr().out
+
+
+def test_doctor_reports_each_check(capsys):
+    code = main(["doctor", "--no-render"])
+    out = capsys.readouterr().out
+    lines = [ln for ln in out.splitlines() if ln.strip()]
+    names = [ln.split()[1] for ln in lines]
+    assert names[:5] == ["python", "opencv", "aruco", "mujoco", "data"]
+    assert all(ln.split()[0] in {"OK", "FAIL"} for ln in lines)
+    assert code == 0
+
+
+def test_doctor_renders_offscreen(capsys):
+    code = main(["doctor"])
+    out = capsys.readouterr().out
+    assert "render egl" in out and "offscreen render" in out
+    render_line = next(ln for ln in out.splitlines() if "offscreen render" in ln)
+    assert render_line.startswith("OK"), out
+    assert code == 0
+
+
+def test_bad_argument_is_one_line_usage_error(capsys):
+    assert main(["doctor", "--frobnicate"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert "--frobnicate" in err and err.startswith("visuoteach: error:")
+    assert main(["no-such-command"]) == 2
+
+
+@pytest.fixture
+def failing_command():
+    @app.command("_fail-for-test", hidden=True)
+    @click.argument("what")
+    def _fail(what: str) -> None:
+        raise InvalidInputError(f"calibration file {what}: field 'K' is missing")
+
+    yield
+    app.commands.pop("_fail-for-test")
+
+
+def test_library_error_is_one_line_and_debug_shows_traceback(capsys, failing_command):
+    assert main(["_fail-for-test", "rig.yaml"]) == 1
+    err = capsys.readouterr().err
+    assert err.strip() == "visuoteach: error: calibration file rig.yaml: field 'K' is missing"
+    with pytest.raises(InvalidInputError):
+        main(["--debug", "_fail-for-test", "rig.yaml"])
+
+
+def test_console_script_runs_as_module():
+    proc = subprocess.run(
+        [sys.executable, "-m", "visuoteach", "--bogus"], capture_output=True, text=True, timeout=120
+    )
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
