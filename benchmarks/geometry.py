@@ -64,9 +64,7 @@ def main() -> None:
             return R, cc - R @ cb
 
         t_reg = median_time_s(reg_ours, repeat=50)
-        report(
-            "register 50 pose pairs", t_reg, median_time_s(reg_numpy, repeat=50), "bare numpy SVD (no checks)"
-        )
+        report("register 50 pose pairs", t_reg, median_time_s(reg_numpy, repeat=50), "bare numpy SVD (no checks)")
         report("register 50 pose pairs", t_reg, median_time_s(reg_cv, repeat=50), "cv2.estimateAffine3D")
         t_rob = median_time_s(lambda: register_poses(T_bt, T_ct, robust=True), repeat=20)
         report("register 50 pairs, robust LMedS", t_rob, t_reg, "plain fit (ours)")

@@ -71,8 +71,6 @@ def test_library_error_is_one_line_and_debug_shows_traceback(capsys, failing_com
 
 
 def test_console_script_runs_as_module():
-    proc = subprocess.run(
-        [sys.executable, "-m", "visuoteach", "--bogus"], capture_output=True, text=True, timeout=120
-    )
+    proc = subprocess.run([sys.executable, "-m", "visuoteach", "--bogus"], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1

@@ -82,9 +82,7 @@ def _pairs(rng, T_cam_base, n, pos_noise_m=2e-4, rot_noise_rad=2e-3):
     T_base_tool = se3.from_rotvec(
         rng.normal(scale=0.8, size=(n, 3)), rng.uniform([0.3, -0.3, 0.1], [0.7, 0.3, 0.5], (n, 3))
     )
-    noise = se3.from_rotvec(
-        rng.normal(scale=rot_noise_rad, size=(n, 3)), rng.normal(scale=pos_noise_m, size=(n, 3))
-    )
+    noise = se3.from_rotvec(rng.normal(scale=rot_noise_rad, size=(n, 3)), rng.normal(scale=pos_noise_m, size=(n, 3)))
     return T_base_tool, T_cam_base @ T_base_tool @ noise
 
 

@@ -69,9 +69,7 @@ def test_exp_matches_matrix_exponential(T):
 @settings(max_examples=100, deadline=None)
 @given(poses(), poses(), poses())
 def test_associativity(A, B, C):
-    np.testing.assert_allclose(
-        se3.compose(se3.compose(A, B), C), se3.compose(A, se3.compose(B, C)), atol=1e-12
-    )
+    np.testing.assert_allclose(se3.compose(se3.compose(A, B), C), se3.compose(A, se3.compose(B, C)), atol=1e-12)
 
 
 @settings(max_examples=100, deadline=None)
@@ -107,9 +105,7 @@ def test_batched_ops_match_loop(rng):
     ang = se3.rotation_angle(T, U)
     ref_ang = (Rotation.from_matrix(T[:, :3, :3]).inv() * Rotation.from_matrix(U[:, :3, :3])).magnitude()
     np.testing.assert_allclose(ang, ref_ang, atol=1e-10)
-    np.testing.assert_allclose(
-        se3.translation_distance(T, U), np.linalg.norm(T[:, :3, 3] - U[:, :3, 3], axis=1)
-    )
+    np.testing.assert_allclose(se3.translation_distance(T, U), np.linalg.norm(T[:, :3, 3] - U[:, :3, 3], axis=1))
 
 
 def test_rotation_angle_precise_at_small_angles():

@@ -73,9 +73,7 @@ def run_checks(render: bool = True) -> list[Check]:
         has_detector = hasattr(cv2, "aruco") and hasattr(cv2.aruco, "ArucoDetector")
         checks.append(Check("opencv", True, cv2.__version__))
         checks.append(
-            Check(
-                "aruco", has_detector, "cv2.aruco.ArucoDetector " + ("found" if has_detector else "missing")
-            )
+            Check("aruco", has_detector, "cv2.aruco.ArucoDetector " + ("found" if has_detector else "missing"))
         )
     except ImportError as exc:
         checks.append(Check("opencv", False, f"not importable: {exc}"))
@@ -91,9 +89,7 @@ def run_checks(render: bool = True) -> list[Check]:
                 Check(
                     "offscreen render",
                     bool(working),
-                    f"MUJOCO_GL={working[0]}"
-                    if working
-                    else "no backend renders: run scripts/install-system-deps.sh",
+                    f"MUJOCO_GL={working[0]}" if working else "no backend renders: run scripts/install-system-deps.sh",
                 )
             )
     except ImportError as exc:

@@ -15,9 +15,7 @@ err_console = Console(stderr=True, soft_wrap=True)
     name="visuoteach",
     context_settings={"help_option_names": ["-h", "--help"]},
 )
-@click.version_option(
-    visuoteach.__version__, "--version", prog_name="visuoteach", message="%(prog)s %(version)s"
-)
+@click.version_option(visuoteach.__version__, "--version", prog_name="visuoteach", message="%(prog)s %(version)s")
 @click.option("--debug", is_flag=True, help="Show the full traceback of an error.")
 def app(debug: bool) -> None:
     """Teach a cell of robots a cooperative task by showing it (Huang et al., IROS 2017)."""

@@ -15,9 +15,7 @@ def doctor(no_render: bool) -> None:
     checks = run_checks(render=not no_render)
     width = max(len(c.name) for c in checks)
     for c in checks:
-        tag = (
-            "[green]OK  [/green]" if c.ok else ("[red]FAIL[/red]" if c.required else "[yellow]FAIL[/yellow]")
-        )
+        tag = "[green]OK  [/green]" if c.ok else ("[red]FAIL[/red]" if c.required else "[yellow]FAIL[/yellow]")
         console.print(f"{tag} {c.name:<{width}}  {c.detail}", highlight=False, soft_wrap=True)
     if not healthy(checks):
         console.print("[red]doctor: a required check failed[/red]")

@@ -313,19 +313,13 @@ def register_poses(
     T_bt = se3.as_pose(T_base_tool, "T_base_tool")
     T_ct = se3.as_pose(T_cam_tool, "T_cam_tool")
     if T_bt.ndim != 3 or T_bt.shape != T_ct.shape:
-        raise InvalidInputError(
-            f"T_base_tool and T_cam_tool must both be (n, 4, 4), got {T_bt.shape} and {T_ct.shape}"
-        )
+        raise InvalidInputError(f"T_base_tool and T_cam_tool must both be (n, 4, 4), got {T_bt.shape} and {T_ct.shape}")
     n = len(T_bt)
     if n < 3:
         raise DegenerateInputError(f"register_poses: need at least 3 pose pairs, got {n}")
     if orientation_lever_m < 0:
         raise InvalidInputError("orientation_lever_m must be >= 0")
-    local = (
-        np.zeros((1, 3))
-        if orientation_lever_m == 0
-        else np.vstack([np.zeros(3), orientation_lever_m * np.eye(3)])
-    )
+    local = np.zeros((1, 3)) if orientation_lever_m == 0 else np.vstack([np.zeros(3), orientation_lever_m * np.eye(3)])
     P = se3.transform_points(T_bt[:, None], local[None]).reshape(-1, 3)
     Q = se3.transform_points(T_ct[:, None], local[None]).reshape(-1, 3)
     R, t, _, _, inliers = _fit_groups(

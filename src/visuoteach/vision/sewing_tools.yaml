@@ -1,0 +1,26 @@
+# Tools of the sewing cell (the paper's Fig. 1): two needle drivers with pentagonal prism adapters and a
+# mandrel with an octagonal one. Format: visuoteach/vision/tools.py. Units: metres, radians.
+#
+# Needle driver tool frame: origin between the jaw tips, z along the shaft towards the tips, x across the
+# jaws (the direction they open in). Mandrel tool frame: origin on the mandrel axis at mid-length, z along
+# the axis.
+version: 1
+tools:
+  driver_a:
+    dictionary: DICT_4X4_50
+    prism: {faces: 5, marker_size_m: 0.010, quiet_zone_m: 0.001, ids: [0, 1, 2, 3, 4]}
+    T_tool_body: {translation: [0.0, 0.0, -0.060], rotvec: [0.0, 0.0, 0.0]}
+    frames:
+      flange: {translation: [0.0, 0.0, -0.150], rotvec: [0.0, 0.0, 0.0]}
+  driver_b:
+    dictionary: DICT_4X4_50
+    prism: {faces: 5, marker_size_m: 0.010, quiet_zone_m: 0.001, ids: [5, 6, 7, 8, 9]}
+    T_tool_body: {translation: [0.0, 0.0, -0.060], rotvec: [0.0, 0.0, 0.0]}
+    frames:
+      flange: {translation: [0.0, 0.0, -0.150], rotvec: [0.0, 0.0, 0.0]}
+  mandrel:
+    dictionary: DICT_4X4_50
+    prism: {faces: 8, marker_size_m: 0.010, quiet_zone_m: 0.001, ids: [10, 11, 12, 13, 14, 15, 16, 17]}
+    T_tool_body: {translation: [0.0, 0.0, -0.045], rotvec: [0.0, 0.0, 0.0]}
+    frames:
+      flange: {translation: [0.0, 0.0, -0.120], rotvec: [0.0, 0.0, 0.0]}

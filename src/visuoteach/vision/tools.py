@@ -1,0 +1,371 @@
+"""Tool bodies: which ArUco markers a tool carries and where they sit, read from a tool file (YAML).
+
+The same file drives the vision pipeline (3-D marker corners for pose estimation) and the simulated cell
+(where to paint each marker), so the two can never disagree.
+
+Frames
+------
+``tool``
+    The tool's working frame (the needle driver's jaw, the mandrel's axis): what is tracked and learned.
+``body``
+    The marker carrier (a prism adapter) frame. For a prism: origin on the prism axis at mid-length, ``z``
+    along the axis, face ``k``'s outward normal at angle ``2 pi k / n`` from ``x`` in the ``xy`` plane.
+``marker``
+    OpenCV's ArUco marker frame: origin at the marker centre, ``x`` right, ``y`` up, ``z`` out of the face.
+    Its corners, in OpenCV's order (top-left, top-right, bottom-right, bottom-left), are
+    ``(-s/2, s/2, 0), (s/2, s/2, 0), (s/2, -s/2, 0), (-s/2, -s/2, 0)`` for a marker of side ``s``.
+    On a prism face, marker ``x`` runs around the prism (counter-clockwise seen from ``+z``) and marker
+    ``y`` along the prism axis (``+z``).
+
+File format (version 1)
+-----------------------
+.. code-block:: yaml
+
+    version: 1
+    tools:
+      driver_a:
+        dictionary: DICT_4X4_50        # a cv2.aruco predefined dictionary
+        prism:                         # a regular n-gon prism, one marker per face
+          faces: 5
+          marker_size_m: 0.010         # side of the black marker square
+          quiet_zone_m: 0.001          # white border around each marker on its face
+          ids: [0, 1, 2, 3, 4]         # marker id on face k
+        T_tool_body: {translation: [0, 0, -0.08], rotvec: [0, 0, 0]}
+        frames:                        # named frames in the tool frame (optional)
+          flange: {translation: [0, 0, -0.15], rotvec: [0, 0, 0]}
+      other_tool:
+        dictionary: DICT_4X4_50
+        markers:                       # a general layout: any squares in the body frame
+          - {id: 30, size_m: 0.02, T_body_marker: {translation: [0, 0, 0], quat_xyzw: [0, 0, 0, 1]}}
+
+A pose is ``translation`` (m) with one of ``rotvec`` (rad) or ``quat_xyzw``; omitted parts are zero.
+Extra keys under a tool (``design``, say, for a mandrel's slots) are kept in :attr:`ToolBody.extra`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
+
+from visuoteach.errors import DataNotFoundError, InvalidInputError
+from visuoteach.geometry import se3
+
+__all__ = [
+    "FILE_VERSION",
+    "Marker",
+    "PrismSpec",
+    "ToolBody",
+    "default_tools_path",
+    "load_tools",
+    "marker_corners_local",
+    "pose_from_yaml",
+    "pose_to_yaml",
+    "prism_markers",
+    "save_tools",
+]
+
+FILE_VERSION = 1
+
+
+def marker_corners_local(size_m: float) -> NDArray[np.float64]:
+    """Corners of a square marker of side ``size_m`` in its own frame, OpenCV order, shape (4, 3)."""
+    h = size_m / 2.0
+    return np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
+
+
+@dataclass(frozen=True)
+class Marker:
+    """One square ArUco marker on a tool.
+
+    Attributes
+    ----------
+    id : int
+        Marker id in the tool's dictionary.
+    size_m : float
+        Side of the black square (m).
+    T_body_marker : ndarray, shape (4, 4)
+        Pose of the marker frame in the body (carrier) frame.
+    """
+
+    id: int
+    size_m: float
+    T_body_marker: NDArray[np.float64]
+
+    def corners_body(self) -> NDArray[np.float64]:
+        """The four corners in the body frame (m), OpenCV order, shape (4, 3)."""
+        return se3.transform_points(self.T_body_marker, marker_corners_local(self.size_m))
+
+
+@dataclass(frozen=True)
+class PrismSpec:
+    """A regular n-gon prism adapter carrying one marker per face."""
+
+    faces: int
+    marker_size_m: float = 0.010
+    quiet_zone_m: float = 0.001
+    ids: tuple[int, ...] = ()
+
+    @property
+    def face_width_m(self) -> float:
+        """Width of one face (the polygon's edge): marker plus quiet zone on both sides (m)."""
+        return self.marker_size_m + 2.0 * self.quiet_zone_m
+
+    @property
+    def apothem_m(self) -> float:
+        """Distance from the prism axis to the centre of a face (m)."""
+        return self.face_width_m / (2.0 * np.tan(np.pi / self.faces))
+
+    @property
+    def length_m(self) -> float:
+        """Length of the prism along its axis (m): a square face."""
+        return self.face_width_m
+
+
+def prism_markers(spec: PrismSpec) -> tuple[Marker, ...]:
+    """The markers of a prism adapter, face ``k`` carrying ``spec.ids[k]``, in the body frame."""
+    if spec.faces < 3:
+        raise InvalidInputError(f"prism: need at least 3 faces, got {spec.faces}")
+    if len(spec.ids) != spec.faces:
+        raise InvalidInputError(f"prism: {spec.faces} faces need {spec.faces} ids, got {len(spec.ids)}")
+    out = []
+    for k, marker_id in enumerate(spec.ids):
+        phi = 2.0 * np.pi * k / spec.faces
+        normal = np.array([np.cos(phi), np.sin(phi), 0.0])
+        x = np.array([-np.sin(phi), np.cos(phi), 0.0])
+        y = np.array([0.0, 0.0, 1.0])
+        T = se3.make(np.column_stack([x, y, normal]), spec.apothem_m * normal)
+        out.append(Marker(int(marker_id), spec.marker_size_m, T))
+    return tuple(out)
+
+
+@dataclass(frozen=True)
+class ToolBody:
+    """A tracked tool: its markers and where the marker body sits in the tool frame.
+
+    Attributes
+    ----------
+    name : str
+    dictionary : str
+        Name of a ``cv2.aruco`` predefined dictionary, e.g. ``"DICT_4X4_50"``.
+    markers : tuple of Marker
+    T_tool_body : ndarray, shape (4, 4)
+        Pose of the marker body frame in the tool frame.
+    prism : PrismSpec or None
+        The prism the markers were made from, if any (for printing templates and rendering).
+    frames : dict of str to ndarray (4, 4)
+        Named frames in the tool frame (e.g. ``"flange"``).
+    extra : dict
+        Further keys of the tool's entry in the file, kept as read (e.g. a mandrel's ``design``).
+    """
+
+    name: str
+    dictionary: str
+    markers: tuple[Marker, ...]
+    T_tool_body: NDArray[np.float64] = field(default_factory=lambda: np.eye(4))
+    prism: PrismSpec | None = None
+    frames: dict[str, NDArray[np.float64]] = field(default_factory=dict)
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def ids(self) -> NDArray[np.int64]:
+        """Marker ids, shape (n_markers,)."""
+        return np.array([m.id for m in self.markers], dtype=np.int64)
+
+    def corners_tool(self) -> NDArray[np.float64]:
+        """All marker corners in the tool frame (m), OpenCV order, shape (n_markers, 4, 3)."""
+        body = np.stack([m.corners_body() for m in self.markers])
+        return se3.transform_points(self.T_tool_body, body)
+
+    def T_tool_marker(self) -> NDArray[np.float64]:
+        """Pose of each marker frame in the tool frame, shape (n_markers, 4, 4)."""
+        return self.T_tool_body @ np.stack([m.T_body_marker for m in self.markers])
+
+    def marker_index(self, marker_id: int) -> int:
+        """Position of the marker with this id in :attr:`markers`; ``KeyError`` if the tool has none."""
+        for i, m in enumerate(self.markers):
+            if m.id == marker_id:
+                return i
+        raise KeyError(f"tool {self.name!r} has no marker {marker_id}")
+
+
+def pose_from_yaml(node: Any, where: str) -> NDArray[np.float64]:
+    """A pose from ``{translation: [...], rotvec: [...] | quat_xyzw: [...]}``; errors name ``where``."""
+    if node is None:
+        return np.eye(4)
+    if not isinstance(node, dict):
+        raise InvalidInputError(f"{where}: a pose must be a mapping with translation and rotvec/quat_xyzw")
+    unknown = set(node) - {"translation", "rotvec", "quat_xyzw"}
+    if unknown:
+        raise InvalidInputError(f"{where}: unknown pose keys {sorted(unknown)}")
+    if "rotvec" in node and "quat_xyzw" in node:
+        raise InvalidInputError(f"{where}: give rotvec or quat_xyzw, not both")
+    try:
+        t = np.asarray(node.get("translation", [0.0, 0.0, 0.0]), dtype=float)
+        if "quat_xyzw" in node:
+            q = np.asarray(node["quat_xyzw"], dtype=float)
+            if q.shape != (4,) or not np.isfinite(q).all() or np.linalg.norm(q) < 1e-9:
+                raise ValueError("quat_xyzw must be 4 finite numbers, not all zero")
+            R = Rotation.from_quat(q).as_matrix()
+        else:
+            rv = np.asarray(node.get("rotvec", [0.0, 0.0, 0.0]), dtype=float)
+            if rv.shape != (3,):
+                raise ValueError("rotvec must be 3 numbers")
+            R = Rotation.from_rotvec(rv).as_matrix()
+        if t.shape != (3,):
+            raise ValueError("translation must be 3 numbers")
+    except (TypeError, ValueError) as exc:
+        raise InvalidInputError(f"{where}: {exc}") from None
+    return se3.as_pose(se3.make(R, t), where)
+
+
+def pose_to_yaml(T: NDArray[np.float64]) -> dict[str, list[float]]:
+    """The inverse of :func:`pose_from_yaml` (translation and rotation vector)."""
+    v = se3.to_vec(T)
+    return {"translation": [float(x) for x in v[:3]], "rotvec": [float(x) for x in v[3:]]}
+
+
+def _positive(value: Any, where: str) -> float:
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise InvalidInputError(f"{where}: expected a number, got {value!r}") from None
+    if not np.isfinite(x) or x <= 0:
+        raise InvalidInputError(f"{where}: must be a positive number of metres, got {value!r}")
+    return x
+
+
+def _tool_from_yaml(name: str, node: Any, where: str) -> ToolBody:
+    if not isinstance(node, dict):
+        raise InvalidInputError(f"{where}: tool {name!r} must be a mapping")
+    w = f"{where}: tools.{name}"
+    dictionary = node.get("dictionary")
+    if not isinstance(dictionary, str) or not dictionary.startswith("DICT_"):
+        raise InvalidInputError(f"{w}.dictionary: expected a cv2.aruco dictionary name like DICT_4X4_50")
+    if ("prism" in node) == ("markers" in node):
+        raise InvalidInputError(f"{w}: give exactly one of 'prism' or 'markers'")
+    prism = None
+    if "prism" in node:
+        p = node["prism"]
+        if not isinstance(p, dict):
+            raise InvalidInputError(f"{w}.prism: must be a mapping")
+        try:
+            prism = PrismSpec(
+                faces=int(p["faces"]),
+                marker_size_m=_positive(p.get("marker_size_m", 0.010), f"{w}.prism.marker_size_m"),
+                quiet_zone_m=float(p.get("quiet_zone_m", 0.001)),
+                ids=tuple(int(i) for i in p["ids"]),
+            )
+        except KeyError as exc:
+            raise InvalidInputError(f"{w}.prism: missing field {exc.args[0]!r}") from None
+        except (TypeError, ValueError) as exc:
+            raise InvalidInputError(f"{w}.prism: {exc}") from None
+        try:
+            markers = prism_markers(prism)
+        except InvalidInputError as exc:
+            raise InvalidInputError(f"{w}.{exc}") from None
+    else:
+        items = node["markers"]
+        if not isinstance(items, list) or not items:
+            raise InvalidInputError(f"{w}.markers: must be a non-empty list")
+        markers = []
+        for i, m in enumerate(items):
+            mw = f"{w}.markers[{i}]"
+            if not isinstance(m, dict) or "id" not in m or "size_m" not in m:
+                raise InvalidInputError(f"{mw}: needs id and size_m")
+            markers.append(
+                Marker(
+                    int(m["id"]),
+                    _positive(m["size_m"], f"{mw}.size_m"),
+                    pose_from_yaml(m.get("T_body_marker"), f"{mw}.T_body_marker"),
+                )
+            )
+        markers = tuple(markers)
+    ids = [m.id for m in markers]
+    if len(set(ids)) != len(ids):
+        raise InvalidInputError(f"{w}: marker ids repeat: {ids}")
+    frames_node = node.get("frames") or {}
+    if not isinstance(frames_node, dict):
+        raise InvalidInputError(f"{w}.frames: must be a mapping of name to pose")
+    frames = {str(k): pose_from_yaml(v, f"{w}.frames.{k}") for k, v in frames_node.items()}
+    extra = {k: v for k, v in node.items() if k not in {"dictionary", "prism", "markers", "T_tool_body", "frames"}}
+    return ToolBody(
+        name=name,
+        dictionary=dictionary,
+        markers=markers,
+        T_tool_body=pose_from_yaml(node.get("T_tool_body"), f"{w}.T_tool_body"),
+        prism=prism,
+        frames=frames,
+        extra=extra,
+    )
+
+
+def load_tools(path: str | Path | None = None) -> dict[str, ToolBody]:
+    """Read a tool file; the packaged sewing-cell tools when ``path`` is None.
+
+    Raises
+    ------
+    DataNotFoundError
+        If the file does not exist.
+    InvalidInputError
+        If it is not valid YAML or a field is missing or malformed; the message names the file and field.
+    """
+    path = Path(path) if path is not None else default_tools_path()
+    if not path.is_file():
+        raise DataNotFoundError(f"tool file {path} not found")
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise InvalidInputError(f"{path}: not valid YAML ({exc})") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("tools"), dict) or not doc["tools"]:
+        raise InvalidInputError(f"{path}: expected a mapping with a non-empty 'tools' mapping")
+    if doc.get("version", FILE_VERSION) != FILE_VERSION:
+        raise InvalidInputError(f"{path}: tool file version {doc.get('version')} (this reads {FILE_VERSION})")
+    tools = {str(k): _tool_from_yaml(str(k), v, str(path)) for k, v in doc["tools"].items()}
+    seen: dict[tuple[str, int], str] = {}
+    for t in tools.values():
+        for i in t.ids:
+            key = (t.dictionary, int(i))
+            if key in seen:
+                raise InvalidInputError(f"{path}: marker {i} of {t.dictionary} is on both {seen[key]} and {t.name}")
+            seen[key] = t.name
+    return tools
+
+
+def save_tools(tools: dict[str, ToolBody], path: str | Path) -> None:
+    """Write tools to a tool file that :func:`load_tools` reads back to the same bodies."""
+    out: dict[str, Any] = {}
+    for name, t in tools.items():
+        node: dict[str, Any] = {"dictionary": t.dictionary}
+        if t.prism is not None:
+            p = t.prism
+            node["prism"] = {
+                "faces": p.faces,
+                "marker_size_m": p.marker_size_m,
+                "quiet_zone_m": p.quiet_zone_m,
+                "ids": list(p.ids),
+            }
+        else:
+            node["markers"] = [
+                {"id": m.id, "size_m": m.size_m, "T_body_marker": pose_to_yaml(m.T_body_marker)} for m in t.markers
+            ]
+        node["T_tool_body"] = pose_to_yaml(t.T_tool_body)
+        if t.frames:
+            node["frames"] = {k: pose_to_yaml(v) for k, v in t.frames.items()}
+        node.update(t.extra)
+        out[name] = node
+    Path(path).write_text(yaml.safe_dump({"version": FILE_VERSION, "tools": out}, sort_keys=False))
+
+
+def default_tools_path() -> Path:
+    """The packaged tool file of the sewing cell: needle drivers ``driver_a``, ``driver_b``, ``mandrel``."""
+    path = Path(str(resources.files("visuoteach.vision") / "sewing_tools.yaml"))
+    if not path.is_file():
+        raise DataNotFoundError(f"packaged tool file {path} is missing: reinstall visuoteach")
+    return path
