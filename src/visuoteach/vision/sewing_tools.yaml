@@ -5,6 +5,9 @@
 # jaws (the direction they open in). Mandrel tool frame: origin on the mandrel axis at mid-length, z along
 # the axis.
 version: 1
+objects:
+  # The curved needle (format: visuoteach/vision/sewing.py): a half circle 8 mm across.
+  needle: {radius_m: 0.004, arc_rad: 3.141592653589793, wire_radius_m: 0.00025, grasp_angle_rad: 0.35}
 tools:
   driver_a:
     dictionary: DICT_4X4_50
@@ -24,3 +27,12 @@ tools:
     T_tool_body: {translation: [0.0, 0.0, -0.045], rotvec: [0.0, 0.0, 0.0]}
     frames:
       flange: {translation: [0.0, 0.0, -0.120], rotvec: [0.0, 0.0, 0.0]}
+    design:
+      outer_radius_m: 0.012
+      wall_m: 0.001
+      length_m: 0.060
+      slot_length_m: 0.010
+      slot_width_m: 0.002
+      pair_spacing_m: 0.005
+      rings_z_m: [-0.015, 0.0, 0.015]
+      pairs_per_ring: 8
