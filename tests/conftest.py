@@ -10,6 +10,7 @@ import pytest
 
 # Tests render offscreen; the backend must be chosen before anything imports mujoco.
 os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("MPLBACKEND", "Agg")
 
 from visuoteach.datasets import find_data_dir
 
