@@ -1,0 +1,226 @@
+"""The demonstration data model: per tool timestamped poses, tool-state events, metadata.
+
+A :class:`Demonstration` is what a recording file holds (:mod:`visuoteach.demo.recording` documents the
+file and the metadata keys) and what the importers of real data sets produce. Tool states during a live
+demonstration come as :class:`~visuoteach.demo.events.ToolEvent` records from an event stream, or from an
+annotation file read by :func:`read_annotations`.
+"""
+
+from __future__ import annotations
+
+import csv
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from visuoteach.demo.events import JawState, ToolEvent
+from visuoteach.errors import DataNotFoundError, InvalidInputError
+from visuoteach.geometry import se3
+from visuoteach.vision.records import ToolPose
+
+__all__ = ["Demonstration", "read_annotations"]
+
+
+@dataclass(frozen=True)
+class Demonstration:
+    """One demonstration of a task.
+
+    Attributes
+    ----------
+    times : dict of str to ndarray, shape (n_tool,)
+        Per tool, strictly increasing sample times (s).
+    poses : dict of str to ndarray, shape (n_tool, 4, 4)
+        Per tool, its poses at ``times`` in its pose frame (``"cam"`` unless ``metadata["pose_frames"]``
+        says otherwise), ``T_cam_tool``.
+    events : tuple of ToolEvent
+        Jaw state changes, in time order.
+    metadata : dict
+        As documented in :mod:`visuoteach.demo.recording` (``tools``, ``task``, ``initial_states``, ...).
+    source : str
+        Where it came from (file path), for error messages.
+    truncated : bool
+        Whether the file it was read from was cut off (the last chunk lost).
+    """
+
+    times: Mapping[str, NDArray[np.float64]]
+    poses: Mapping[str, NDArray[np.float64]]
+    events: tuple[ToolEvent, ...] = ()
+    metadata: Mapping[str, Any] = field(default_factory=dict)
+    source: str = "<memory>"
+    truncated: bool = False
+
+    def __post_init__(self) -> None:
+        meta = dict(self.metadata)
+        meta.setdefault("tools", list(self.poses))
+        object.__setattr__(self, "metadata", meta)
+        where = f"demonstration {self.source}"
+        for tool in self.tools:
+            if tool not in self.poses or tool not in self.times:
+                raise InvalidInputError(f"{where}: tool {tool!r} has no poses")
+            t = np.asarray(self.times[tool], dtype=float)
+            T = np.asarray(self.poses[tool], dtype=float)
+            if t.ndim != 1 or len(t) < 2 or T.shape != (len(t), 4, 4):
+                raise InvalidInputError(f"{where}: tool {tool!r}: need n >= 2 times and (n, 4, 4) poses")
+            if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
+                raise InvalidInputError(f"{where}: tool {tool!r}: times must be finite and strictly increasing")
+            if not np.all(np.isfinite(T)):
+                bad = int(np.flatnonzero(~np.isfinite(T).all(axis=(1, 2)))[0])
+                raise InvalidInputError(f"{where}: tool {tool!r}: NaN pose at t={t[bad]:.3f} s")
+            se3.as_pose(T, f"{where}: tool {tool!r}")
+        for ev in self.events:
+            if ev.tool not in self.tools:
+                raise InvalidInputError(f"{where}: event at t={ev.t:.3f} s for unknown tool {ev.tool!r}")
+        if any(b.t < a.t for a, b in zip(self.events, self.events[1:], strict=False)):
+            raise InvalidInputError(f"{where}: events are not in time order")
+
+    # -- metadata accessors ---------------------------------------------------------------------------
+
+    @property
+    def tools(self) -> tuple[str, ...]:
+        """Tool names, in the metadata's order."""
+        return tuple(self.metadata["tools"])
+
+    @property
+    def task(self) -> str:
+        return str(self.metadata.get("task", ""))
+
+    @property
+    def initial_states(self) -> dict[str, JawState]:
+        """Jaw state of every tool before the first event (``"open"`` where the metadata gives none)."""
+        given = self.metadata.get("initial_states") or {}
+        return {tool: given.get(tool, "open") for tool in self.tools}
+
+    @property
+    def initial_holder(self) -> str | None:
+        return self.metadata.get("initial_holder")
+
+    @property
+    def object_name(self) -> str | None:
+        return self.metadata.get("object")
+
+    @property
+    def task_frame(self) -> str | None:
+        """The tool whose frame is the task frame, or None (then the pose frame itself is)."""
+        return self.metadata.get("task_frame")
+
+    def pose_frame(self, tool: str) -> str:
+        return str((self.metadata.get("pose_frames") or {}).get(tool, "cam"))
+
+    @property
+    def start_s(self) -> float:
+        return float(min(t[0] for t in self.times.values()))
+
+    @property
+    def end_s(self) -> float:
+        return float(max(t[-1] for t in self.times.values()))
+
+    def pose_at(self, tool: str, t: float | NDArray[np.float64]) -> NDArray[np.float64]:
+        """Pose of ``tool`` at time(s) ``t`` (slerp + lerp, ends held), shape ``(4, 4)`` or ``(m, 4, 4)``."""
+        out = se3.resample(self.times[tool], np.asarray(self.poses[tool]), t)
+        return out[0] if np.ndim(t) == 0 else out
+
+    # -- construction ----------------------------------------------------------------------------------
+
+    @classmethod
+    def from_streams(
+        cls,
+        poses: Iterable[ToolPose],
+        events: Iterable[ToolEvent] = (),
+        metadata: Mapping[str, Any] | None = None,
+        source: str = "<stream>",
+    ) -> Demonstration:
+        """Build from a stream of :class:`ToolPose` (lost ones skipped) and :class:`ToolEvent` records."""
+        rows: dict[str, list[tuple[float, NDArray[np.float64]]]] = {}
+        for p in poses:
+            if p.ok:
+                rows.setdefault(p.tool, []).append((float(p.t), np.asarray(p.T_cam_tool, dtype=float)))
+        meta = dict(metadata or {})
+        tools = list(meta.get("tools") or rows)
+        meta["tools"] = tools
+        times, Ts = {}, {}
+        for tool in tools:
+            r = sorted(rows.get(tool, []), key=lambda x: x[0])
+            times[tool] = np.array([x[0] for x in r])
+            Ts[tool] = np.array([x[1] for x in r]).reshape(-1, 4, 4)
+        evs = tuple(sorted(events, key=lambda e: e.t))
+        return cls(times=times, poses=Ts, events=evs, metadata=meta, source=source)
+
+    def save(self, path: str | Path) -> None:
+        """Write as a recording (:class:`~visuoteach.demo.recording.Recorder`), poses and events in time order."""
+        from visuoteach.demo.recording import Recorder
+
+        items: list[tuple[float, int, Any]] = []
+        for tool in self.tools:
+            for t, T in zip(self.times[tool], self.poses[tool], strict=True):
+                items.append((float(t), 0, ToolPose(float(t), tool, T, "detected")))
+        items += [(e.t, 1, e) for e in self.events]
+        items.sort(key=lambda x: (x[0], x[1]))
+        with Recorder(path, tools=self.tools, metadata=self.metadata) as rec:
+            for _, kind, item in items:
+                rec.write_pose(item) if kind == 0 else rec.write_event(item)
+
+    def with_events(
+        self, events: Iterable[ToolEvent], initial_states: Mapping[str, JawState] | None = None
+    ) -> Demonstration:
+        """A copy with other events (e.g. from an annotation file) and, optionally, initial states."""
+        meta = dict(self.metadata)
+        if initial_states is not None:
+            meta["initial_states"] = dict(initial_states)
+        evs = tuple(sorted(events, key=lambda e: e.t))
+        return Demonstration(self.times, self.poses, evs, meta, self.source, self.truncated)
+
+    def with_metadata(self, **updates: Any) -> Demonstration:
+        """A copy with metadata keys added or replaced."""
+        meta = {**self.metadata, **updates}
+        return Demonstration(self.times, self.poses, self.events, meta, self.source, self.truncated)
+
+
+def read_annotations(path: str | Path) -> tuple[list[ToolEvent], dict[str, JawState]]:
+    """Read tool events from an annotation file.
+
+    The file is text, one event a line: ``t, tool, open|closed`` (time in seconds, comma separated,
+    blank lines and lines starting with ``#`` ignored, an optional header line ``t,tool,state``).
+
+    Returns
+    -------
+    events : list of ToolEvent
+        In time order.
+    initial_states : dict
+        Per tool named in the file, the jaw state before its first event: the opposite of that event.
+
+    Raises
+    ------
+    DataNotFoundError
+        If the file does not exist.
+    InvalidInputError
+        On a malformed line; the message gives the file and line number.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DataNotFoundError(f"annotation file {path}: not found")
+    events: list[ToolEvent] = []
+    with path.open(newline="") as f:
+        for lineno, row in enumerate(csv.reader(f), start=1):
+            cells = [c.strip() for c in row]
+            if not cells or not cells[0] or cells[0].startswith("#"):
+                continue
+            if lineno == 1 and cells[0].lower() in ("t", "time", "t_s"):
+                continue
+            if len(cells) != 3:
+                raise InvalidInputError(f"annotation file {path}, line {lineno}: expected 't, tool, open|closed'")
+            try:
+                t = float(cells[0])
+            except ValueError:
+                raise InvalidInputError(f"annotation file {path}, line {lineno}: bad time {cells[0]!r}") from None
+            if cells[2] not in ("open", "closed"):
+                raise InvalidInputError(f"annotation file {path}, line {lineno}: state must be open or closed")
+            events.append(ToolEvent(t, cells[1], cells[2]))  # type: ignore[arg-type]
+    events.sort(key=lambda e: e.t)
+    initial: dict[str, JawState] = {}
+    for ev in events:
+        initial.setdefault(ev.tool, "open" if ev.state == "closed" else "closed")
+    return events, initial

@@ -1,0 +1,425 @@
+"""The recording format of visuoteach: demonstrations as rosbag2 bags with MCAP storage.
+
+This is the one place the project documents its recording files. The vision ``track`` command, the
+simulated demonstrator and the controller all write through :class:`Recorder`; :func:`read_recording`
+reads them back into a :class:`~visuoteach.demo.demonstration.Demonstration`.
+
+Layout
+------
+A recording ``NAME`` is a rosbag2 bag (format version 8, readable by ROS 2 Humble and later) with MCAP
+storage, written by ``rosbags`` with its ROS 2 Jazzy type store and no compression::
+
+    NAME/
+        metadata.yaml        rosbag2 bag information (written on close)
+        NAME.mcap            the messages (MCAP, profile "ros2", CDR-encoded messages)
+
+Foxglove and ``ros2 bag`` open it as it is; the ``mcap`` and ``mcap-ros2-support`` Python packages read
+``NAME.mcap`` without ROS installed.
+
+Topics
+------
+``/metadata`` : ``std_msgs/msg/String``
+    One message, before any other, whose ``data`` is a JSON object (below).
+``/tools/<tool>/pose`` : ``geometry_msgs/msg/PoseStamped``
+    One topic per tool. ``header.frame_id`` is the frame the pose is expressed in (``"cam"``, the left
+    camera optical frame, for vision; ``metadata["pose_frames"][tool]`` says otherwise when not), and
+    ``header.stamp`` the capture time; the pose is ``T_cam_tool`` of
+    :class:`visuoteach.vision.records.ToolPose`: ``position`` in metres, ``orientation`` a unit
+    quaternion ``(x, y, z, w)``. **Lost samples are omitted**: a tool whose pose is unknown at a frame
+    writes nothing for that frame, so a gap in the topic is a gap in tracking. The log time of every
+    message equals its stamp (nanoseconds).
+``/tool_events`` : ``visuoteach_msgs/msg/ToolEvent``
+    Jaw state changes (:class:`visuoteach.demo.events.ToolEvent`). Our one message of our own, registered
+    in the bag's schema (``ros2msg`` encoding); its definition is :data:`TOOL_EVENT_MSG`::
+
+        uint8 OPEN=0
+        uint8 CLOSED=1
+        builtin_interfaces/Time stamp   # when the jaw changed (s, ns)
+        string tool                     # tool name, as in the tool file
+        uint8 state                     # OPEN or CLOSED
+
+Metadata (JSON on ``/metadata``)
+--------------------------------
+``schema`` (``"visuoteach.recording"``) and ``version`` (1), then:
+
+- ``tools`` (list of str, required): every tool of the demonstration; each must have a pose topic.
+- ``task`` (str), ``rig`` (str: camera rig or robot), ``date`` (ISO 8601 str).
+- ``initial_states`` ({tool: "open" | "closed"}): jaw states before the first event (tools without a
+  jaw, such as a mandrel, may be left out; they count as "open").
+- ``initial_holder`` (str or null): the tool holding the grasped object at the start.
+- ``object`` (str or null): the grasped object's name (``"needle"``); ``task_frame`` (str or null): the
+  tool whose frame is the task frame (``"mandrel"``).
+- ``grasps`` (list of {``t``, ``tool``, ``T_tool_object``}): the object's pose in a holder's frame (4x4,
+  metres), valid from time ``t`` while that tool holds it; a holder without one inherits the object
+  pose at the hand-over (see :mod:`visuoteach.demo.frames`).
+- ``pose_frames`` ({tool: frame}): frame of each tool's poses when not ``"cam"``.
+- any other key is kept as it is.
+
+Crash tolerance
+---------------
+Messages are written in MCAP chunks; :class:`Recorder` closes a chunk and flushes it to disk every
+``chunk_period_s`` seconds of recorded time (default 1 s), and at :meth:`Recorder.flush`. A process that
+dies mid-recording leaves ``NAME.mcap`` without its summary, footer and ``metadata.yaml``;
+:func:`read_recording` reads it sequentially and loses at most the chunk being written (the last second),
+marking the demonstration ``truncated``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+from visuoteach.demo.events import ToolEvent
+from visuoteach.errors import DataNotFoundError, InvalidInputError, VisuoteachError
+from visuoteach.geometry import se3
+from visuoteach.vision.records import ToolPose
+
+__all__ = [
+    "METADATA_TOPIC",
+    "SCHEMA_NAME",
+    "SCHEMA_VERSION",
+    "TOOL_EVENT_MSG",
+    "TOOL_EVENT_TOPIC",
+    "TOOL_EVENT_TYPE",
+    "Recorder",
+    "RecordingError",
+    "pose_topic",
+    "read_recording",
+    "typestore",
+]
+
+SCHEMA_NAME = "visuoteach.recording"
+SCHEMA_VERSION = 1
+METADATA_TOPIC = "/metadata"
+TOOL_EVENT_TOPIC = "/tool_events"
+TOOL_EVENT_TYPE = "visuoteach_msgs/msg/ToolEvent"
+TOOL_EVENT_MSG = """\
+uint8 OPEN=0
+uint8 CLOSED=1
+builtin_interfaces/Time stamp
+string tool
+uint8 state
+"""
+_POSE_TYPE = "geometry_msgs/msg/PoseStamped"
+_STRING_TYPE = "std_msgs/msg/String"
+
+
+class RecordingError(VisuoteachError, ValueError):
+    """A recording file is malformed or does not hold what the metadata promises."""
+
+
+def pose_topic(tool: str) -> str:
+    """The pose topic of ``tool``: ``/tools/<tool>/pose``."""
+    return f"/tools/{tool}/pose"
+
+
+_TYPESTORE = None
+
+
+def typestore():
+    """The ROS 2 Jazzy type store of ``rosbags`` with ``visuoteach_msgs/msg/ToolEvent`` registered."""
+    global _TYPESTORE
+    if _TYPESTORE is None:
+        ts = get_typestore(Stores.ROS2_JAZZY)
+        ts.register(get_types_from_msg(TOOL_EVENT_MSG, TOOL_EVENT_TYPE))
+        _TYPESTORE = ts
+    return _TYPESTORE
+
+
+def _stamp_ns(t: float, what: str) -> int:
+    if not math.isfinite(t) or t < 0:
+        raise InvalidInputError(f"{what}: time must be finite and >= 0 s, got {t}")
+    return round(t * 1e9)
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, Mapping):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+class Recorder:
+    """Write a demonstration as it happens: poses and tool events, in the format of this module.
+
+    Parameters
+    ----------
+    path : path
+        The bag directory to create (must not exist).
+    tools : sequence of str
+        Every tool that will write poses.
+    metadata : dict, optional
+        Metadata as described in the module docstring (``tools`` is filled in from ``tools``).
+    chunk_period_s : float
+        Close and flush the current MCAP chunk once it spans this much recorded time (s): a crash loses
+        at most this much.
+
+    Examples
+    --------
+    >>> with Recorder("demo1", tools=["A", "B"], metadata={"task": "sew"}) as rec:  # doctest: +SKIP
+    ...     rec.write_pose(tool_pose)
+    ...     rec.write_event(ToolEvent(1.2, "B", "closed"))
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        tools: Sequence[str],
+        metadata: Mapping[str, Any] | None = None,
+        *,
+        chunk_period_s: float = 1.0,
+    ) -> None:
+        self.path = Path(path)
+        tools = list(tools)
+        if not tools or len(set(tools)) != len(tools) or not all(isinstance(t, str) and t for t in tools):
+            raise InvalidInputError(f"recording {self.path}: tools must be distinct non-empty names, got {tools}")
+        if self.path.exists():
+            raise InvalidInputError(f"recording {self.path}: already exists, not overwriting")
+        meta = {"schema": SCHEMA_NAME, "version": SCHEMA_VERSION, **_jsonable(dict(metadata or {}))}
+        meta["tools"] = tools
+        self.tools = tuple(tools)
+        self.metadata = meta
+        self._meta_json = json.dumps(meta)
+        self.chunk_period_s = float(chunk_period_s)
+        self._ts = typestore()
+        self._writer = Writer(self.path, version=8, storage_plugin=StoragePlugin.MCAP)
+        self._writer.open()
+        self._meta_conn = self._writer.add_connection(METADATA_TOPIC, _STRING_TYPE, typestore=self._ts)
+        self._pose_conn = {
+            tool: self._writer.add_connection(pose_topic(tool), _POSE_TYPE, typestore=self._ts) for tool in tools
+        }
+        self._event_conn = self._writer.add_connection(TOOL_EVENT_TOPIC, TOOL_EVENT_TYPE, typestore=self._ts)
+        T = self._ts.types
+        self._Time, self._Header, self._Pose = T["builtin_interfaces/msg/Time"], T["std_msgs/msg/Header"], T[_POSE_TYPE]
+        self._Point, self._Quat = T["geometry_msgs/msg/Point"], T["geometry_msgs/msg/Quaternion"]
+        self._PoseMsg, self._Event = T["geometry_msgs/msg/Pose"], T[TOOL_EVENT_TYPE]
+        self._meta_written = False
+        self._chunk_t0: float | None = None
+        self._closed = False
+        self.n_poses = 0
+        self.n_events = 0
+
+    # -- writing -------------------------------------------------------------------------------------
+
+    def _time(self, ns: int):
+        return self._Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+    def _before_write(self, t: float, ns: int) -> None:
+        if self._closed:
+            raise InvalidInputError(f"recording {self.path}: already closed")
+        if not self._meta_written:
+            msg = self._ts.types[_STRING_TYPE](data=self._meta_json)
+            self._writer.write(self._meta_conn, ns, self._ts.serialize_cdr(msg, _STRING_TYPE))
+            self._meta_written = True
+        if self._chunk_t0 is None:
+            self._chunk_t0 = t
+        elif t - self._chunk_t0 >= self.chunk_period_s:
+            self.flush()
+            self._chunk_t0 = t
+
+    def write_pose(self, pose: ToolPose) -> None:
+        """Append a tool pose; a lost one (``not pose.ok``) is skipped (the format omits lost samples).
+
+        Raises
+        ------
+        InvalidInputError
+            For a tool not given at construction, a negative time, or a pose that is not a rigid
+            transform (NaN, wrong shape).
+        """
+        if pose.tool not in self._pose_conn:
+            raise InvalidInputError(f"recording {self.path}: pose for unknown tool {pose.tool!r} (tools {self.tools})")
+        if not pose.ok:
+            return
+        T = se3.as_pose(pose.T_cam_tool, f"recording {self.path}: pose of {pose.tool!r} at t={pose.t:.6f} s")
+        ns = _stamp_ns(pose.t, f"recording {self.path}: pose of {pose.tool!r}")
+        self._before_write(pose.t, ns)
+        x, y, z, w = se3.to_quat(T)
+        msg = self._Pose(
+            header=self._Header(stamp=self._time(ns), frame_id=self._frame(pose.tool)),
+            pose=self._PoseMsg(
+                position=self._Point(x=float(T[0, 3]), y=float(T[1, 3]), z=float(T[2, 3])),
+                orientation=self._Quat(x=float(x), y=float(y), z=float(z), w=float(w)),
+            ),
+        )
+        self._writer.write(self._pose_conn[pose.tool], ns, self._ts.serialize_cdr(msg, _POSE_TYPE))
+        self.n_poses += 1
+
+    def _frame(self, tool: str) -> str:
+        return str(self.metadata.get("pose_frames", {}).get(tool, "cam"))
+
+    def write_event(self, event: ToolEvent) -> None:
+        """Append a tool-state event."""
+        if event.tool not in self._pose_conn:
+            raise InvalidInputError(f"recording {self.path}: event for unknown tool {event.tool!r}")
+        ns = _stamp_ns(event.t, f"recording {self.path}: event of {event.tool!r}")
+        self._before_write(event.t, ns)
+        msg = self._Event(stamp=self._time(ns), tool=event.tool, state=1 if event.state == "closed" else 0)
+        self._writer.write(self._event_conn, ns, self._ts.serialize_cdr(msg, TOOL_EVENT_TYPE))
+        self.n_events += 1
+
+    def flush(self) -> None:
+        """Close the current MCAP chunk and flush it to disk (a crash after this loses nothing before)."""
+        # rosbags' MCAP writer only closes a chunk at 1 MiB; close it ourselves so a crash loses at most
+        # chunk_period_s of data. storage.close_chunk() is the writer's own method (rosbags >= 0.10).
+        storage = self._writer.storage
+        if storage is not None and storage.chunk.bio.tell():
+            storage.close_chunk()
+            storage.bio.flush()
+
+    def close(self) -> None:
+        """Write the MCAP summary and ``metadata.yaml``; idempotent."""
+        if self._closed:
+            return
+        if not self._meta_written:
+            self._before_write(0.0, 0)
+        self._closed = True
+        self._writer.close()
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+# -- reading -------------------------------------------------------------------------------------------
+
+
+def _mcap_file(path: Path) -> Path:
+    if path.is_file():
+        return path
+    if path.is_dir():
+        files = sorted(path.glob("*.mcap"))
+        if len(files) == 1:
+            return files[0]
+        if not files:
+            raise DataNotFoundError(f"recording {path}: no .mcap file in the bag directory")
+        raise RecordingError(f"recording {path}: {len(files)} .mcap files; split bags are not supported")
+    raise DataNotFoundError(f"recording {path}: no such file or directory")
+
+
+def _messages(path: Path):
+    """Yield (topic, schema name, data, log time ns); stops quietly at a truncated tail. Returns whether
+    the file was cut off (StopIteration value)."""
+    from mcap.exceptions import McapError
+    from mcap.records import Channel, Footer, Message, Schema
+    from mcap.stream_reader import StreamReader
+
+    schemas: dict[int, str] = {}
+    channels: dict[int, tuple[str, str]] = {}
+    complete = False
+    with path.open("rb") as f:
+        reader = StreamReader(f, validate_crcs=False)
+        try:
+            for rec in reader.records:
+                if isinstance(rec, Schema):
+                    schemas[rec.id] = rec.name
+                elif isinstance(rec, Channel):
+                    channels[rec.id] = (rec.topic, schemas.get(rec.schema_id, ""))
+                elif isinstance(rec, Message):
+                    topic, schema = channels[rec.channel_id]
+                    yield topic, schema, rec.data, rec.log_time
+                elif isinstance(rec, Footer):
+                    complete = True
+        except (McapError, EOFError, struct.error, ValueError, KeyError):
+            # A cut-off tail: mcap raises EndOfFile for a short record, struct or decompression errors
+            # for a short header. Everything before the damaged record has been yielded.
+            pass
+    return not complete
+
+
+def read_recording(path: str | Path):
+    """Read a recording into a :class:`~visuoteach.demo.demonstration.Demonstration`.
+
+    Parameters
+    ----------
+    path : path
+        The bag directory, or its ``.mcap`` file.
+
+    Returns
+    -------
+    Demonstration
+        Poses per tool sorted by time, events in time order, the metadata; ``truncated`` is True when the
+        file lacks its footer (the writer died) and was read up to its last complete chunk.
+
+    Raises
+    ------
+    DataNotFoundError
+        If there is no such file.
+    RecordingError
+        If the file has no metadata, a listed tool has no poses, a pose holds NaN, or a pose topic or
+        event names a tool the metadata does not list; the message names the file.
+    """
+    from visuoteach.demo.demonstration import Demonstration
+
+    path = Path(path)
+    file = _mcap_file(path)
+    ts = typestore()
+    meta: dict[str, Any] | None = None
+    poses: dict[str, list[tuple[float, np.ndarray]]] = {}
+    events: list[ToolEvent] = []
+    gen = _messages(file)
+    truncated = False
+    while True:
+        try:
+            topic, schema, data, _ = next(gen)
+        except StopIteration as stop:
+            truncated = bool(stop.value)
+            break
+        if topic == METADATA_TOPIC:
+            try:
+                meta = json.loads(ts.deserialize_cdr(data, _STRING_TYPE).data)
+            except json.JSONDecodeError as exc:
+                raise RecordingError(f"recording {path}: /metadata is not JSON ({exc})") from exc
+        elif topic == TOOL_EVENT_TOPIC:
+            m = ts.deserialize_cdr(data, TOOL_EVENT_TYPE)
+            events.append(ToolEvent(m.stamp.sec + m.stamp.nanosec * 1e-9, m.tool, "closed" if m.state else "open"))
+        elif topic.startswith("/tools/") and topic.endswith("/pose") and schema == _POSE_TYPE:
+            m = ts.deserialize_cdr(data, _POSE_TYPE)
+            p, q = m.pose.position, m.pose.orientation
+            v = np.array([p.x, p.y, p.z, q.x, q.y, q.z, q.w])
+            t = m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
+            tool = topic[len("/tools/") : -len("/pose")]
+            if not np.all(np.isfinite(v)):
+                raise RecordingError(f"recording {path}: NaN pose for tool {tool!r} at t={t:.6f} s")
+            poses.setdefault(tool, []).append((t, v))
+    if meta is None:
+        raise RecordingError(f"recording {path}: no /metadata message (not a visuoteach recording?)")
+    tools = meta.get("tools")
+    if not isinstance(tools, list) or not tools:
+        raise RecordingError(f"recording {path}: metadata has no 'tools' list")
+    for tool in poses:
+        if tool not in tools:
+            raise RecordingError(f"recording {path}: pose topic for tool {tool!r} not listed in metadata {tools}")
+    for ev in events:
+        if ev.tool not in tools:
+            raise RecordingError(f"recording {path}: event at t={ev.t:.3f} s for unknown tool {ev.tool!r}")
+    times, Ts = {}, {}
+    for tool in tools:
+        if tool not in poses:
+            raise RecordingError(f"recording {path}: tool {tool!r} is listed in the metadata but has no poses")
+        rows = sorted(poses[tool], key=lambda r: r[0])
+        tt = np.array([r[0] for r in rows])
+        v = np.array([r[1] for r in rows])
+        norms = np.linalg.norm(v[:, 3:], axis=1)
+        if np.any(norms < 0.5):
+            raise RecordingError(f"recording {path}: tool {tool!r} has a non-unit quaternion")
+        times[tool] = tt
+        Ts[tool] = se3.from_quat(v[:, 3:] / norms[:, None], v[:, :3])
+    events.sort(key=lambda e: e.t)
+    return Demonstration(
+        times=times, poses=Ts, events=tuple(events), metadata=meta, source=str(path), truncated=truncated
+    )
