@@ -3,6 +3,18 @@ servoing and the executor)."""
 
 from visuoteach.control.driver import Clock, JointLimitError, RobotDriver, RobotState, UnreachableError
 from visuoteach.control.kalman import PAPER_Q, PAPER_R, DualRateKalman, noise_from_mm_rad
+from visuoteach.control.registration import (
+    NoiseEstimate,
+    PoseSource,
+    RegistrationFileError,
+    RobotRegistration,
+    estimate_measurement_noise,
+    load_registration,
+    register_robot,
+    registration_poses,
+    run_noise_experiment,
+    save_registration,
+)
 
 __all__ = [
     "PAPER_Q",
@@ -10,8 +22,18 @@ __all__ = [
     "Clock",
     "DualRateKalman",
     "JointLimitError",
+    "NoiseEstimate",
+    "PoseSource",
+    "RegistrationFileError",
     "RobotDriver",
+    "RobotRegistration",
     "RobotState",
     "UnreachableError",
+    "estimate_measurement_noise",
+    "load_registration",
     "noise_from_mm_rad",
+    "register_robot",
+    "registration_poses",
+    "run_noise_experiment",
+    "save_registration",
 ]

@@ -1,0 +1,493 @@
+"""Registration of a robot to the camera, its file, and the paper's measurement-noise experiment.
+
+:func:`register_robot` is the whole ``visuoteach register`` step: it drives the robot through well-spread
+poses that keep its tool in view (:func:`registration_poses`, around the tool's current pose), waits for
+each to settle, averages a few vision poses of the tool, pairs them with the tool pose from the robot's
+kinematics, and estimates ``T_cam_base`` with :func:`visuoteach.geometry.register_poses` in its robust
+mode; poses the robot cannot reach, that vision does not see, or whose vision poses jitter, are skipped;
+pairs the robust fit calls outliers are reported. :func:`save_registration` / :func:`load_registration`
+keep ``T_cam_base`` per robot in a small YAML file.
+
+:func:`run_noise_experiment` is ``visuoteach estimate-noise``: the tool moves slowly along a straight
+line at constant speed, and :func:`estimate_measurement_noise` fits the line (position and rotation
+linear in time) and takes the deviations' variances as the diagonal measurement noise R of the filter.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+import yaml
+from numpy.typing import ArrayLike, NDArray
+
+from visuoteach.control._so3 import rot_exp, rot_log
+from visuoteach.control.driver import Clock, JointLimitError, RobotDriver, UnreachableError
+from visuoteach.errors import DataNotFoundError, DegenerateInputError, InvalidInputError
+from visuoteach.geometry import PoseRegistration, register_poses, se3
+from visuoteach.vision.records import ToolPose
+
+__all__ = [
+    "NoiseEstimate",
+    "PoseSource",
+    "RegistrationFileError",
+    "RobotRegistration",
+    "collect_pose_pairs",
+    "estimate_measurement_noise",
+    "load_registration",
+    "register_robot",
+    "registration_poses",
+    "run_noise_experiment",
+    "save_registration",
+]
+
+FILE_VERSION = 1
+
+
+class RegistrationFileError(InvalidInputError):
+    """A registration (cell) file is malformed; the message names the file and the field."""
+
+
+@runtime_checkable
+class PoseSource(Protocol):
+    """Vision's output as the control loop reads it: the tool poses delivered since the previous call."""
+
+    def poll(self) -> Sequence[ToolPose]:
+        """Poses delivered since the last call, every tool, in delivery order (may be empty)."""
+        ...
+
+
+PoseSourceLike = PoseSource | Callable[[], Sequence[ToolPose]]
+
+
+def as_poll(source: PoseSourceLike) -> Callable[[], Sequence[ToolPose]]:
+    """The polling function of a :class:`PoseSource` or of a plain callable returning ToolPose lists."""
+    if isinstance(source, PoseSource):
+        return source.poll
+    if callable(source):
+        return source
+    raise InvalidInputError(f"pose source must have poll() or be callable, got {type(source).__name__}")
+
+
+# -- poses to register at -------------------------------------------------------------------------------
+def registration_poses(
+    T_base_tool_centre: ArrayLike,
+    n: int = 12,
+    *,
+    radius_m: float = 0.06,
+    tilt_rad: float = 0.35,
+    seed: int | np.random.Generator = 0,
+) -> NDArray[np.float64]:
+    """Well-spread tool poses around a centre pose, for registration.
+
+    Positions lie on two shells (radius and half radius) along Fibonacci-sphere directions, which spreads
+    them evenly in every direction; each orientation is the centre's tilted by up to ``tilt_rad`` about a
+    random axis perpendicular to the tool's z axis and turned about it by up to ``tilt_rad``, so a tool
+    seen from the camera along z at the centre stays in view.
+
+    Parameters
+    ----------
+    T_base_tool_centre : ndarray, shape (4, 4)
+    n : int
+        Number of poses (>= 4).
+    radius_m, tilt_rad : float
+        Spread of the positions (m) and orientations (rad).
+    seed : int or Generator
+
+    Returns
+    -------
+    ndarray, shape (n, 4, 4)
+    """
+    C = se3.as_pose(T_base_tool_centre, "T_base_tool_centre")
+    if n < 4:
+        raise InvalidInputError(f"registration_poses: need n >= 4 poses, got {n}")
+    rng = np.random.default_rng(seed)
+    i = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * i / n
+    phi = np.pi * (3.0 - np.sqrt(5.0)) * i
+    d = np.stack([np.sqrt(1 - z * z) * np.cos(phi), np.sqrt(1 - z * z) * np.sin(phi), z], axis=1)
+    r = np.where(np.arange(n) % 2 == 0, radius_m, 0.5 * radius_m)
+    out = np.empty((n, 4, 4))
+    for k in range(n):
+        a = rng.uniform(0, 2 * np.pi)
+        tilt = rng.uniform(0.3, 1.0) * tilt_rad * np.array([np.cos(a), np.sin(a), 0.0])
+        spin = np.array([0.0, 0.0, rng.uniform(-1, 1) * tilt_rad])
+        T = C.copy()
+        T[:3, :3] = C[:3, :3] @ rot_exp(tilt) @ rot_exp(spin)
+        T[:3, 3] = C[:3, 3] + r[k] * d[k]
+        out[k] = T
+    return out
+
+
+# -- collecting pairs -----------------------------------------------------------------------------------
+def _wait_for_poses(
+    poll: Callable[[], Sequence[ToolPose]], clock: Clock, tool: str, t_from: float, n: int, max_wait_s: float
+) -> list[ToolPose]:
+    got: list[ToolPose] = []
+    t_end = t_from + max_wait_s
+    dt = 1e-3
+    while True:
+        got.extend(p for p in poll() if p.tool == tool and p.ok and p.t >= t_from)
+        if len(got) >= n or clock.now() >= t_end:
+            return got[:n]
+        clock.sleep_until(clock.now() + dt)
+
+
+def collect_pose_pairs(
+    driver: RobotDriver,
+    clock: Clock,
+    source: PoseSourceLike,
+    tool: str,
+    T_base_tool_targets: ArrayLike,
+    *,
+    settle_s: float = 0.3,
+    n_frames: int = 5,
+    max_wait_s: float = 1.0,
+    max_jitter_m: float = 2e-3,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], list[str | None]]:
+    """Drive the robot to each target and pair its kinematic tool pose with the averaged vision pose.
+
+    Parameters
+    ----------
+    driver, clock : RobotDriver, Clock
+    source : PoseSource or callable
+        Vision's tool poses.
+    tool : str
+        Name of the robot's tool in the vision records.
+    T_base_tool_targets : ndarray, shape (n, 4, 4)
+        Tool poses to visit (robot base frame, the robot's model).
+    settle_s : float
+        Wait after each move before reading vision (s).
+    n_frames : int
+        Vision poses averaged per target (robust L1 mean).
+    max_wait_s : float
+        Give up on a target when vision has not delivered ``n_frames`` poses in this time (s).
+    max_jitter_m : float
+        Skip a target whose vision poses spread more than this from their mean (m).
+
+    Returns
+    -------
+    T_base_tool, T_cam_tool : ndarray, shape (m, 4, 4)
+        The pairs collected.
+    skipped : list of str or None, length n
+        Per target, None if paired, else why not: ``"unreachable"``, ``"joint_limit"``, ``"not_seen"``,
+        ``"jitter"``.
+    """
+    targets = se3.as_pose(T_base_tool_targets, "T_base_tool_targets")
+    poll = as_poll(source)
+    T_ee_tool = np.asarray(driver.T_ee_tool, dtype=float)
+    T_tool_ee = se3.inv(T_ee_tool)
+    pairs_b, pairs_c, skipped = [], [], []
+    for T in targets:
+        try:
+            driver.command_flange(T @ T_tool_ee)
+        except UnreachableError:
+            skipped.append("unreachable")
+            continue
+        except JointLimitError:
+            skipped.append("joint_limit")
+            continue
+        clock.sleep_until(clock.now() + settle_s)
+        poll()  # drop what was captured while moving
+        t0 = clock.now()
+        poses = _wait_for_poses(poll, clock, tool, t0, n_frames, max_wait_s)
+        if len(poses) < n_frames:
+            skipped.append("not_seen")
+            continue
+        Ts = np.stack([p.T_cam_tool for p in poses])
+        T_mean = se3.mean(Ts, robust=True)
+        if se3.translation_distance(Ts, T_mean).max() > max_jitter_m:
+            skipped.append("jitter")
+            continue
+        pairs_b.append(driver.state().T_base_ee @ T_ee_tool)
+        pairs_c.append(T_mean)
+        skipped.append(None)
+    empty = np.empty((0, 4, 4))
+    return (np.stack(pairs_b) if pairs_b else empty, np.stack(pairs_c) if pairs_c else empty, skipped)
+
+
+@dataclass(frozen=True)
+class RobotRegistration:
+    """Result of :func:`register_robot`.
+
+    Attributes
+    ----------
+    robot, tool : str
+    T_cam_base : ndarray, shape (4, 4)
+    fit : PoseRegistration
+        Residuals per pair and which pairs the robust fit kept.
+    T_base_tool, T_cam_tool : ndarray, shape (m, 4, 4)
+        The pairs collected.
+    skipped : tuple of (str or None)
+        Per target pose, why it gave no pair (None if it did); see :func:`collect_pose_pairs`.
+    """
+
+    robot: str
+    tool: str
+    T_cam_base: NDArray[np.float64]
+    fit: PoseRegistration
+    T_base_tool: NDArray[np.float64]
+    T_cam_tool: NDArray[np.float64]
+    skipped: tuple[str | None, ...]
+
+    @property
+    def n_rejected(self) -> int:
+        """Pairs the robust fit rejected as outliers."""
+        return int(np.count_nonzero(~self.fit.inliers))
+
+
+def register_robot(
+    driver: RobotDriver,
+    clock: Clock,
+    source: PoseSourceLike,
+    tool: str,
+    T_base_tool_targets: ArrayLike | None = None,
+    *,
+    n_poses: int = 12,
+    radius_m: float = 0.06,
+    tilt_rad: float = 0.35,
+    orientation_lever_m: float = 0.05,
+    seed: int | np.random.Generator = 0,
+    return_to_start: bool = True,
+    **collect_kwargs: float,
+) -> RobotRegistration:
+    """Register a robot to the camera (``visuoteach register --robot NAME``): one call.
+
+    Parameters
+    ----------
+    driver, clock, source, tool
+        As in :func:`collect_pose_pairs`.
+    T_base_tool_targets : ndarray, shape (n, 4, 4), optional
+        Poses to visit; by default ``n_poses`` :func:`registration_poses` around the current tool pose.
+    n_poses, radius_m, tilt_rad, seed
+        For the default poses.
+    orientation_lever_m : float
+        Passed to :func:`~visuoteach.geometry.register_poses`.
+    return_to_start : bool
+        Command the starting flange pose again at the end.
+    **collect_kwargs
+        ``settle_s``, ``n_frames``, ``max_wait_s``, ``max_jitter_m`` of :func:`collect_pose_pairs`.
+
+    Returns
+    -------
+    RobotRegistration
+
+    Raises
+    ------
+    DegenerateInputError
+        Fewer than 4 pairs could be collected, or the robust fit keeps fewer than 3.
+    """
+    start = driver.state().T_base_ee
+    if T_base_tool_targets is None:
+        T_base_tool_targets = registration_poses(
+            start @ driver.T_ee_tool, n_poses, radius_m=radius_m, tilt_rad=tilt_rad, seed=seed
+        )
+    T_bt, T_ct, skipped = collect_pose_pairs(driver, clock, source, tool, T_base_tool_targets, **collect_kwargs)
+    if return_to_start:
+        driver.command_flange(start)
+    if len(T_bt) < 4:
+        reasons = {r: skipped.count(r) for r in set(skipped) if r is not None}
+        raise DegenerateInputError(
+            f"register robot {driver.name}: only {len(T_bt)} usable pose pairs of {len(skipped)} (skipped: {reasons})"
+        )
+    fit = register_poses(T_bt, T_ct, orientation_lever_m=orientation_lever_m, robust=True, seed=seed)
+    return RobotRegistration(driver.name, tool, fit.T_cam_base, fit, T_bt, T_ct, tuple(skipped))
+
+
+# -- the registration file ------------------------------------------------------------------------------
+def save_registration(path: str | Path, registrations: Mapping[str, RobotRegistration | ArrayLike]) -> None:
+    """Write ``T_cam_base`` per robot to a YAML file, keeping the other robots and keys already in it.
+
+    The file::
+
+        version: 1
+        units: SI (m, rad)
+        robots:
+          A:
+            T_cam_base: [[r00, r01, r02, x], [.., .., .., y], [.., .., .., z], [0, 0, 0, 1]]
+            tool: tool_A               # when registered by register_robot
+            n_pairs: 12                # pairs collected
+            n_inliers: 12              # pairs the robust fit kept
+            rms_translation_m: 0.0002  # over the inliers
+            max_translation_m: 0.0004
+            rms_rotation_rad: 0.001
+            max_rotation_rad: 0.002
+    """
+    path = Path(path)
+    doc: dict = {}
+    if path.exists():
+        doc = yaml.safe_load(path.read_text()) or {}
+        if not isinstance(doc, dict):
+            raise RegistrationFileError(f"{path}: expected a mapping at the top level")
+    doc["version"] = FILE_VERSION
+    doc["units"] = "SI (m, rad)"
+    robots = doc.get("robots") or {}
+    for name, reg in registrations.items():
+        if isinstance(reg, RobotRegistration):
+            f = reg.fit
+            entry = {
+                "T_cam_base": se3.as_pose(reg.T_cam_base).tolist(),
+                "tool": reg.tool,
+                "n_pairs": len(reg.T_base_tool),
+                "n_inliers": int(np.count_nonzero(f.inliers)),
+                "rms_translation_m": f.rms_translation_m,
+                "max_translation_m": f.max_translation_m,
+                "rms_rotation_rad": f.rms_rotation_rad,
+                "max_rotation_rad": f.max_rotation_rad,
+            }
+        else:
+            entry = {"T_cam_base": se3.as_pose(reg, f"T_cam_base of {name}").tolist()}
+        robots[str(name)] = entry
+    doc["robots"] = robots
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+
+
+def load_registration(path: str | Path) -> dict[str, NDArray[np.float64]]:
+    """``T_cam_base`` per robot from a file written by :func:`save_registration`.
+
+    Raises
+    ------
+    DataNotFoundError
+        The file does not exist.
+    RegistrationFileError
+        It is not such a file; the message names the file and the field.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise DataNotFoundError(f"registration file {path} does not exist")
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as e:
+        raise RegistrationFileError(f"{path}: not valid YAML ({e})") from e
+    if not isinstance(doc, dict) or not isinstance(doc.get("robots"), dict):
+        raise RegistrationFileError(f"{path}: field 'robots' is missing or not a mapping")
+    if doc.get("version") != FILE_VERSION:
+        raise RegistrationFileError(f"{path}: field 'version' is {doc.get('version')!r}, expected {FILE_VERSION}")
+    out = {}
+    for name, entry in doc["robots"].items():
+        field = f"robots.{name}.T_cam_base"
+        if not isinstance(entry, dict) or "T_cam_base" not in entry:
+            raise RegistrationFileError(f"{path}: field '{field}' is missing")
+        try:
+            out[str(name)] = se3.as_pose(np.array(entry["T_cam_base"], dtype=float), field)
+        except (InvalidInputError, ValueError, TypeError) as e:
+            raise RegistrationFileError(f"{path}: field '{field}': {e}") from e
+        if out[str(name)].shape != (4, 4):
+            raise RegistrationFileError(f"{path}: field '{field}' must be one 4x4 pose")
+    return out
+
+
+# -- measurement noise ----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class NoiseEstimate:
+    """Result of :func:`estimate_measurement_noise`.
+
+    Attributes
+    ----------
+    R : ndarray, shape (6, 6)
+        Diagonal measurement noise in the filter's coordinates (m^2 position in ``cam``, rad^2 rotation
+        about the tool frame).
+    std_position_m, std_rotation_rad : ndarray, shape (3,)
+        Square roots of its diagonal.
+    velocity_m_s : ndarray, shape (3,)
+        The fitted line's velocity (camera frame).
+    n_samples : int
+    """
+
+    R: NDArray[np.float64]
+    std_position_m: NDArray[np.float64]
+    std_rotation_rad: NDArray[np.float64]
+    velocity_m_s: NDArray[np.float64]
+    n_samples: int
+
+
+def estimate_measurement_noise(t: ArrayLike, T_cam_tool: ArrayLike) -> NoiseEstimate:
+    """Diagonal R from vision poses of a tool moving at constant speed along a straight line.
+
+    Position and rotation (the rotation vector about the poses' mean rotation) are each fitted linear
+    in time by least squares; the residuals' variances (with n - 2 degrees of freedom) are R's diagonal.
+    Fitting in time, not just in space, keeps the noise along the line too.
+
+    Parameters
+    ----------
+    t : ndarray, shape (n,)
+        Capture times (s), n >= 10.
+    T_cam_tool : ndarray, shape (n, 4, 4)
+
+    Returns
+    -------
+    NoiseEstimate
+    """
+    t = np.asarray(t, dtype=float)
+    T = se3.as_pose(T_cam_tool, "T_cam_tool")
+    if T.ndim != 3 or t.shape != (len(T),):
+        raise InvalidInputError(f"estimate_measurement_noise: need n times and n poses, got {t.shape}, {T.shape}")
+    if len(t) < 10:
+        raise DegenerateInputError(f"estimate_measurement_noise: need at least 10 poses, got {len(t)}")
+    if np.ptp(t) <= 0:
+        raise DegenerateInputError("estimate_measurement_noise: the poses' times do not vary")
+    R_mean = se3.mean(T)[:3, :3]
+    rv = np.stack([rot_log(R_mean.T @ Ri) for Ri in T[:, :3, :3]])
+    A = np.stack([np.ones_like(t), t - t.mean()], axis=1)
+    Y = np.concatenate([T[:, :3, 3], rv], axis=1)
+    coef, *_ = np.linalg.lstsq(A, Y, rcond=None)
+    res = Y - A @ coef
+    var = (res**2).sum(axis=0) / (len(t) - 2)
+    return NoiseEstimate(
+        R=np.diag(var),
+        std_position_m=np.sqrt(var[:3]),
+        std_rotation_rad=np.sqrt(var[3:]),
+        velocity_m_s=coef[1, :3],
+        n_samples=len(t),
+    )
+
+
+def run_noise_experiment(
+    driver: RobotDriver,
+    clock: Clock,
+    source: PoseSourceLike,
+    tool: str,
+    *,
+    direction: ArrayLike = (1.0, 0.0, 0.0),
+    length_m: float = 0.05,
+    speed_m_s: float = 0.005,
+    dt_s: float = 1e-3,
+    flush_s: float = 0.5,
+) -> NoiseEstimate:
+    """The paper's noise experiment (``visuoteach estimate-noise``): one call.
+
+    Moves the tool from its current pose along ``direction`` (robot base frame) by ``length_m`` at
+    ``speed_m_s``, commanding the flange every ``dt_s``, collects the vision poses captured meanwhile, and
+    returns :func:`estimate_measurement_noise` of them; it waits ``flush_s`` after the motion for frames
+    still in flight (at least the camera latency).
+    """
+    d = np.asarray(direction, dtype=float)
+    if d.shape != (3,) or not np.linalg.norm(d) > 0:
+        raise InvalidInputError("run_noise_experiment: direction must be a non-zero 3-vector")
+    if not (length_m > 0 and speed_m_s > 0 and dt_s > 0):
+        raise InvalidInputError("run_noise_experiment: length_m, speed_m_s and dt_s must be positive")
+    d = d / np.linalg.norm(d)
+    poll = as_poll(source)
+    T0 = driver.state().T_base_ee
+    t0 = clock.now()
+    duration = length_m / speed_m_s
+    poll()
+    poses: list[ToolPose] = []
+    k = 0
+    while True:
+        k += 1
+        t = t0 + k * dt_s
+        s = min(t - t0, duration) * speed_m_s
+        T = T0.copy()
+        T[:3, 3] += s * d
+        driver.command_flange(T)
+        clock.sleep_until(t)
+        poses.extend(p for p in poll() if p.tool == tool and p.ok and t0 < p.t <= t0 + duration)
+        if t - t0 >= duration + flush_s:  # the last frames arrive a latency after capture
+            break
+    if len(poses) < 10:
+        raise DegenerateInputError(f"noise experiment: vision gave only {len(poses)} poses of {tool}")
+    return estimate_measurement_noise([p.t for p in poses], np.stack([p.T_cam_tool for p in poses]))
