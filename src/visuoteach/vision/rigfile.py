@@ -1,0 +1,212 @@
+"""The rig file: a calibrated stereo rig as an OpenCV ``cv2.FileStorage`` YAML file.
+
+Any OpenCV program reads it with ``cv::FileStorage`` (``fs["K1"] >> K1`` in C++, ``fs.getNode("K1").mat()``
+in Python). Fields (matrices are ``!!opencv-matrix`` of doubles):
+
+.. code-block:: yaml
+
+    %YAML 1.2
+    ---
+    format: visuoteach-rig
+    version: 1
+    image_size: [ 640, 480 ]            # width, height (pixels); both cameras
+    K1: !!opencv-matrix ...            # left intrinsics, 3x3
+    D1: !!opencv-matrix ...            # left distortion (k1, k2, p1, p2[, k3, ...]), 1xn
+    K2: !!opencv-matrix ...            # right intrinsics
+    D2: !!opencv-matrix ...            # right distortion
+    R: !!opencv-matrix ...             # cv2.stereoCalibrate's R (3x3): p_right = R p_left + T
+    T: !!opencv-matrix ...             # cv2.stereoCalibrate's T (3x1, metres)
+    rms: 0.27                          # stereo RMS reprojection error (pixels); absent if unknown
+    date: "2026-12-14T02:50:00+00:00"  # when calibrated (also kept in meta)
+    meta:                              # provenance: board, pairs used, skipped files, ...
+       board: "chessboard:9x6:0.025"
+       pairs_used: 14
+       skipped: [ ... ]
+
+Meta values may be strings, numbers, booleans, or lists of strings or numbers. Writing then reading a rig
+gives back the same arrays bit for bit (OpenCV writes doubles with 17 significant digits).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from visuoteach.errors import DataNotFoundError, InvalidInputError
+from visuoteach.vision.camera import CameraModel, StereoRig
+
+__all__ = ["RIG_FORMAT", "RIG_VERSION", "load_rig", "save_rig"]
+
+RIG_FORMAT = "visuoteach-rig"
+RIG_VERSION = 1
+
+
+def _write_value(fs: cv2.FileStorage, name: str, value: Any, where: str) -> None:
+    if isinstance(value, bool):
+        fs.write(name, int(value))
+    elif isinstance(value, int | np.integer):
+        fs.write(name, int(value))
+    elif isinstance(value, float | np.floating):
+        fs.write(name, float(value))
+    elif isinstance(value, str):
+        fs.write(name, value)
+    elif isinstance(value, list | tuple):
+        fs.startWriteStruct(name, cv2.FileNode_SEQ)
+        for i, v in enumerate(value):
+            if isinstance(v, list | tuple | dict):
+                raise InvalidInputError(f"{where}: meta {name!r}[{i}] is nested; only flat lists are stored")
+            _write_value(fs, "", v, where)
+        fs.endWriteStruct()
+    else:
+        raise InvalidInputError(f"{where}: meta {name!r} of type {type(value).__name__} cannot be stored")
+
+
+def save_rig(rig: StereoRig, path: str | Path) -> None:
+    """Write ``rig`` to a rig file (module docstring); :func:`load_rig` reads back the same rig.
+
+    Raises
+    ------
+    InvalidInputError
+        If a meta value is not a string, number, boolean or flat list of them.
+    OSError
+        If the file cannot be written.
+    """
+    path = Path(path)
+    if rig.left.image_size != rig.right.image_size:
+        raise InvalidInputError(
+            f"{path}: the rig file stores one image size, the cameras have {rig.left.image_size} and "
+            f"{rig.right.image_size}"
+        )
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
+    if not fs.isOpened():
+        raise OSError(f"rig file {path}: cannot open for writing")
+    try:
+        fs.write("format", RIG_FORMAT)
+        fs.write("version", RIG_VERSION)
+        fs.startWriteStruct("image_size", cv2.FileNode_SEQ | cv2.FileNode_FLOW)
+        for v in rig.left.image_size:
+            fs.write("", int(v))
+        fs.endWriteStruct()
+        fs.write("K1", rig.left.K)
+        fs.write("D1", rig.left.dist.reshape(1, -1))
+        fs.write("K2", rig.right.K)
+        fs.write("D2", rig.right.dist.reshape(1, -1))
+        fs.write("R", rig.T_right_left[:3, :3])
+        fs.write("T", rig.T_right_left[:3, 3].reshape(3, 1))
+        if rig.rms_px is not None:
+            fs.write("rms", float(rig.rms_px))
+        if "date" in rig.meta:
+            fs.write("date", str(rig.meta["date"]))
+        fs.startWriteStruct("meta", cv2.FileNode_MAP)
+        for k, v in rig.meta.items():
+            if not str(k).isidentifier():
+                raise InvalidInputError(f"{path}: meta key {k!r} must be an identifier")
+            _write_value(fs, str(k), v, str(path))
+        fs.endWriteStruct()
+    finally:
+        fs.release()
+
+
+def _matrix(fs: cv2.FileStorage, name: str, shapes: tuple[tuple[int, ...], ...], path: Path) -> NDArray[np.float64]:
+    node = fs.getNode(name)
+    if node.empty() or node.isNone():
+        raise InvalidInputError(f"rig file {path}: field {name!r} is missing")
+    m = node.mat()
+    if m is None:
+        raise InvalidInputError(f"rig file {path}: field {name!r} is not an OpenCV matrix")
+    m = np.asarray(m, dtype=float)
+    if m.shape not in shapes:
+        want = " or ".join("x".join(map(str, s)) for s in shapes)
+        raise InvalidInputError(f"rig file {path}: field {name!r} must be {want}, got {'x'.join(map(str, m.shape))}")
+    if not np.isfinite(m).all():
+        raise InvalidInputError(f"rig file {path}: field {name!r} has non-finite entries")
+    return m
+
+
+def _read_value(node: cv2.FileNode) -> Any:
+    if node.isInt():
+        return int(node.real())
+    if node.isReal():
+        return float(node.real())
+    if node.isString():
+        return node.string()
+    if node.isSeq():
+        return [_read_value(node.at(i)) for i in range(node.size())]
+    return None
+
+
+def load_rig(path: str | Path) -> StereoRig:
+    """Read a rig file written by :func:`save_rig` (or by hand, with at least the matrix fields and image_size).
+
+    Raises
+    ------
+    DataNotFoundError
+        If the file does not exist.
+    InvalidInputError
+        If it is not an OpenCV FileStorage file, or a field is missing or malformed; the one-line message
+        names the file and the field.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DataNotFoundError(f"rig file {path} not found")
+    try:
+        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+        opened = fs.isOpened()
+    except Exception as exc:  # cv2 raises cv2.error, or SystemError wrapping it, on a parse error
+        msg = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
+        raise InvalidInputError(f"rig file {path}: not a readable OpenCV FileStorage YAML file ({msg})") from None
+    if not opened:
+        raise InvalidInputError(f"rig file {path}: not a readable OpenCV FileStorage YAML file")
+    try:
+        fmt = fs.getNode("format")
+        if not fmt.empty() and fmt.isString() and fmt.string() != RIG_FORMAT:
+            raise InvalidInputError(f"rig file {path}: field 'format' is {fmt.string()!r}, expected {RIG_FORMAT!r}")
+        ver = fs.getNode("version")
+        if not ver.empty() and int(ver.real()) != RIG_VERSION:
+            raise InvalidInputError(f"rig file {path}: field 'version' is {int(ver.real())}, this reads {RIG_VERSION}")
+        size_node = fs.getNode("image_size")
+        size = _read_value(size_node) if not size_node.empty() else None
+        if (
+            not isinstance(size, list)
+            or len(size) != 2
+            or not all(isinstance(v, int | float) and float(v).is_integer() and v > 0 for v in size)
+        ):
+            raise InvalidInputError(f"rig file {path}: field 'image_size' must be [width, height] in pixels")
+        image_size = (int(size[0]), int(size[1]))
+        dist_shapes = tuple((1, n) for n in (4, 5, 8, 12, 14)) + tuple((n, 1) for n in (4, 5, 8, 12, 14))
+        K1 = _matrix(fs, "K1", ((3, 3),), path)
+        D1 = _matrix(fs, "D1", dist_shapes, path)
+        K2 = _matrix(fs, "K2", ((3, 3),), path)
+        D2 = _matrix(fs, "D2", dist_shapes, path)
+        R = _matrix(fs, "R", ((3, 3),), path)
+        T = _matrix(fs, "T", ((3, 1), (1, 3)), path)
+        rms_node = fs.getNode("rms")
+        rms = None
+        if not rms_node.empty():
+            if not (rms_node.isReal() or rms_node.isInt()) or rms_node.real() < 0:
+                raise InvalidInputError(f"rig file {path}: field 'rms' must be a non-negative number of pixels")
+            rms = float(rms_node.real())
+        meta: dict[str, Any] = {}
+        meta_node = fs.getNode("meta")
+        if not meta_node.empty():
+            if not meta_node.isMap():
+                raise InvalidInputError(f"rig file {path}: field 'meta' must be a mapping")
+            meta = {k: _read_value(meta_node.getNode(k)) for k in meta_node.keys()}
+        date = fs.getNode("date")
+        if "date" not in meta and not date.empty() and date.isString():
+            meta["date"] = date.string()
+    finally:
+        fs.release()
+    T_right_left = np.eye(4)
+    T_right_left[:3, :3] = R
+    T_right_left[:3, 3] = T.ravel()
+    try:
+        left = CameraModel(K1, D1.ravel(), image_size)
+        right = CameraModel(K2, D2.ravel(), image_size)
+        return StereoRig(left, right, T_right_left, rms, meta)
+    except InvalidInputError as exc:
+        raise InvalidInputError(f"rig file {path}: {exc}") from None
