@@ -3,6 +3,7 @@ stereo renders against their known rig, and the rig file."""
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import cv2
@@ -335,3 +336,52 @@ def test_rig_file_wrong_shape_and_missing_file(real_rig, tmp_path):
         load_rig(path)
     with pytest.raises(DataNotFoundError, match=r"rig file .*none\.yaml not found"):
         load_rig(tmp_path / "none.yaml")
+
+
+# --- command line ------------------------------------------------------------------------------------
+
+
+def test_cli_calibrate_writes_rig_and_summary(data_root, tmp_path, capsys):
+    from visuoteach.cli import main
+
+    d = data_root / "stereo_chessboard"
+    out = tmp_path / "rig.yaml"
+    args = ["calibrate", "--left", str(d / "left0*.jpg"), "--right", str(d / "right0*.jpg")]
+    code = main([*args, "--board", "chessboard:9x6:0.025", "--corners", "classic", "-o", str(out)])
+    text = capsys.readouterr().out
+    assert code == 0, text
+    rig = load_rig(out)
+    assert rig.meta["pairs_used"] == 9 and rig.rms_px < 0.5
+    assert f"stereo RMS {rig.rms_px:.3f} px" in text and "pairs used 9 of 9, skipped 0" in text
+
+
+@pytest.mark.parametrize(
+    "left, right, board, words",
+    [
+        ("left0*.jpg", "nothing*.jpg", "chessboard:9x6:0.025", "--right '.*nothing\\*.jpg': matches no files"),
+        ("left0*.jpg", "right*.jpg", "chessboard:9x6:0.025", "--left has 9 images but --right has 14"),
+        ("left0*.jpg", "right0*.jpg", "chessboard:9x6", "board 'chessboard:9x6': expected"),
+        ("left0*.jpg", "SMALL", "chessboard:9x6:0.025", "small.png: size 320x240 differs from 640x480"),
+    ],
+)
+def test_cli_calibrate_errors_are_one_line(data_root, tmp_path, capsys, left, right, board, words):
+    from visuoteach.cli import main
+
+    d = data_root / "stereo_chessboard"
+    if right == "SMALL":
+        folder = tmp_path / "r"
+        folder.mkdir()
+        for i, p in enumerate(sorted(d.glob("right0*.jpg"))):
+            image = cv2.imread(str(p))
+            name = "small.png" if i == 8 else p.name
+            cv2.imwrite(str(folder / name), cv2.resize(image, (320, 240)) if i == 8 else image)
+        right_arg = str(folder)
+    else:
+        right_arg = str(d / right)
+    code = main(
+        ["calibrate", "--left", str(d / left), "--right", right_arg, "--board", board, "-o", str(tmp_path / "x")]
+    )
+    err = capsys.readouterr().err.strip()
+    assert code == 1
+    assert len(err.splitlines()) == 1 and err.startswith("visuoteach: error:")
+    assert re.search(words, err), err
