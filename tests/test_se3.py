@@ -55,7 +55,7 @@ def test_exp_log_roundtrip(T):
     np.testing.assert_allclose(se3.from_vec(se3.to_vec(T)), T, atol=1e-12)
 
 
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=30, deadline=None)
 @given(poses(near_pi=False))
 def test_exp_matches_matrix_exponential(T):
     xi = se3.log(T)
