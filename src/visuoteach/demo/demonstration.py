@@ -90,9 +90,13 @@ class Demonstration:
 
     @property
     def initial_states(self) -> dict[str, JawState]:
-        """Jaw state of every tool before the first event (``"open"`` where the metadata gives none)."""
-        given = self.metadata.get("initial_states") or {}
-        return {tool: given.get(tool, "open") for tool in self.tools}
+        """Jaw states before the first event: the metadata's, else the opposite of a tool's first event.
+
+        Tools without a jaw (no state given, no events) are left out."""
+        out = dict(self.metadata.get("initial_states") or {})
+        for ev in self.events:
+            out.setdefault(ev.tool, "open" if ev.state == "closed" else "closed")
+        return {tool: out[tool] for tool in self.tools if tool in out}
 
     @property
     def initial_holder(self) -> str | None:

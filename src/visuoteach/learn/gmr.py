@@ -1,0 +1,80 @@
+"""Gaussian mixture regression: the conditional mean and covariance of the outputs given the input.
+
+For a GMM over ``[t, x]`` (one input dimension first, D - 1 outputs) the conditional of component k is
+Gaussian with mean ``a_k + b_k t`` and a covariance ``C_k`` that does not depend on t; the mixture
+conditional has weights ``h_k(t) ~ pi_k N(t; mu_t,k, s_t,k)``. :class:`GMR` precomputes ``a_k, b_k, C_k``
+and the weights' constants once, so a query is a handful of small array operations (a single time step
+costs microseconds, where the ``gmr`` library recomputes the conditioning on every call). The
+covariance returned is that of the mixture (law of total covariance),
+``sum_k h_k (C_k + (m_k - m)(m_k - m)^T)``, as ``gmr``'s ``condition(...).to_mvn()`` computes it.
+Written here, not taken from ``gmr``, for the batching and the precomputation; ``gmr`` is the test oracle.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from visuoteach.errors import InvalidInputError
+from visuoteach.learn.gmm import GMM
+
+__all__ = ["GMR"]
+
+
+class GMR:
+    """Regression of dimensions 1.. on dimension 0 of a GMM.
+
+    Parameters
+    ----------
+    gmm : GMM
+        Over ``[t, x_1..x_d]``.
+    """
+
+    def __init__(self, gmm: GMM) -> None:
+        m, S, w = gmm.means, gmm.covariances, gmm.weights
+        if S.shape[1] < 2:
+            raise InvalidInputError("GMR: the GMM needs at least one output dimension")
+        var_t = S[:, 0, 0]
+        if np.any(var_t <= 0):
+            raise InvalidInputError("GMR: an input variance is not positive")
+        self.n_outputs = S.shape[1] - 1
+        self._mu_t = m[:, 0].copy()
+        self._inv_var = 1.0 / var_t
+        self._log_c = np.log(w) - 0.5 * np.log(2.0 * np.pi * var_t)
+        b = S[:, 1:, 0] / var_t[:, None]  # (K, d)
+        self._b = b
+        self._a = m[:, 1:] - b * m[:, :1]
+        self._C = S[:, 1:, 1:] - b[:, :, None] * S[:, None, 0, 1:]
+        self._Cf = self._C.reshape(len(w), -1).copy()
+        self._half_inv_var = 0.5 * self._inv_var
+        self._shape = self._C.shape[1:]
+        self._single = len(w) == 1
+
+    def predict(self, t: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Conditional mean ``(m, d)`` and covariance ``(m, d, d)`` at inputs ``t`` ``(m,)``."""
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        M = self._a[None] + t[:, None, None] * self._b[None]  # (m, K, d)
+        if self._single:
+            return M[:, 0], np.broadcast_to(self._C[0], (len(t), *self._C.shape[1:])).copy()
+        dt = t[:, None] - self._mu_t[None]
+        lw = self._log_c[None] - 0.5 * dt * dt * self._inv_var[None]
+        lw -= lw.max(axis=1, keepdims=True)
+        h = np.exp(lw)
+        h /= h.sum(axis=1, keepdims=True)
+        mean = np.einsum("mk,mkd->md", h, M)
+        D = M - mean[:, None, :]
+        cov = np.einsum("mk,kde->mde", h, self._C) + np.einsum("mk,mkd,mke->mde", h, D, D)
+        return mean, cov
+
+    def query(self, t: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """One input: conditional mean ``(d,)`` and covariance ``(d, d)``; the fast path for control loops."""
+        M = self._a + t * self._b
+        if self._single:
+            return M[0], self._C[0]
+        dt = t - self._mu_t
+        lw = self._log_c - self._half_inv_var * (dt * dt)
+        h = np.exp(lw - lw.max())
+        h /= h.sum()
+        mean = h @ M
+        D = M - mean
+        return mean, (h @ self._Cf).reshape(self._shape) + (D.T * h) @ D

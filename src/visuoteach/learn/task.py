@@ -1,0 +1,479 @@
+"""The task model: from demonstrations to per-primitive, per-tool reference trajectories, and its file.
+
+:func:`fit_task` runs the whole learning pipeline on several demonstrations of one task:
+
+1. segment each demonstration by tool states and check that the primitive sequences agree
+   (:mod:`visuoteach.demo.segment`);
+2. per primitive and tool, express the motion in its object-centric frame (:mod:`visuoteach.demo.frames`);
+   a tool is static in a primitive when it is static in every demonstration;
+3. per primitive, align the demonstrations to a reference one by multi-dimensional DTW over all moving
+   tools at once (they move together, so they share one time warp), phase in [0, 1]
+   (:mod:`visuoteach.learn.align`);
+4. per primitive and tool, fit a GMM over ``[s, x, y, z, rx, ry, rz]`` (position in metres, rotation
+   vector in the tangent space about the mean rotation, :mod:`visuoteach.learn.features`), K by grouped
+   5-fold cross-validation (:mod:`visuoteach.learn.gmm`); a static tool gets one component;
+5. GMR gives the reference mean and 6x6 covariance at ``n_reference`` uniform phases
+   (:mod:`visuoteach.learn.gmr`), and the covariances the speed schedule (:mod:`visuoteach.learn.schedule`).
+
+File (JSON, ``schema`` ``"visuoteach.task_model"``, ``version`` 1; all arrays as nested lists, SI
+units)::
+
+    {schema, version, task, tools, object, task_frame, thresholds{...}, sources[...],
+     primitives: [{index, label, states{tool: open|closed}, holder, demo_duration_s,
+                   schedule{s, ratio, ratio_smooth, tau_s},
+                   streams: {tool: {tool, subject, frame, static, T_tool_subject (4x4), R0 (3x3),
+                                    gmm{weights (K), means (K x 7), covariances (K x 7 x 7)},
+                                    cv{k, k_values, scores, n_folds},
+                                    reference{s (n), mean (n x 6), cov (n x 6 x 6)},
+                                    demos[{s (n_i), x (n_i x 6)}]}}}]}
+
+The feature covariance ``cov`` is in the chart's coordinates: position in the frame ``frame`` (m) and
+rotation vector ``log(R0^T R)`` (rad).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from visuoteach.demo.demonstration import Demonstration
+from visuoteach.demo.frames import grasps, object_centric
+from visuoteach.demo.segment import PrimitiveMismatchError, check_sequences, segment
+from visuoteach.errors import DataNotFoundError, InvalidInputError
+from visuoteach.geometry import se3
+from visuoteach.learn.align import align
+from visuoteach.learn.features import TangentChart
+from visuoteach.learn.gmm import GMM, fit_gmm
+from visuoteach.learn.gmr import GMR
+from visuoteach.learn.schedule import DEFAULT_THRESHOLDS, SpeedSchedule, SpeedThresholds, speed_schedule, spread
+
+__all__ = [
+    "SCHEMA_NAME",
+    "SCHEMA_VERSION",
+    "PrimitiveModel",
+    "StreamModel",
+    "TaskModel",
+    "TimedReference",
+    "fit_task",
+]
+
+SCHEMA_NAME = "visuoteach.task_model"
+SCHEMA_VERSION = 1
+
+
+@dataclass(frozen=True)
+class TimedReference:
+    """A tool's reference sampled for reproduction at a fixed period.
+
+    Attributes
+    ----------
+    t : ndarray, shape (m,)
+        Reproduction times from the primitive's start (s), ``k * dt_s``.
+    s : ndarray, shape (m,)
+        Phase at each time.
+    T : ndarray, shape (m, 4, 4)
+        Reference pose ``T_frame_subject`` (``frame`` and ``subject`` of the stream).
+    cov : ndarray, shape (m, 6, 6)
+        GMR covariance in the chart's coordinates (position m, rotation vector rad).
+    ratio : ndarray, shape (m,)
+        Smoothed sampling-rate ratio at each time.
+    """
+
+    t: NDArray[np.float64]
+    s: NDArray[np.float64]
+    T: NDArray[np.float64]
+    cov: NDArray[np.float64]
+    ratio: NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class StreamModel:
+    """What one tool reproduces during one primitive.
+
+    Attributes
+    ----------
+    tool, subject, frame : str
+        The tool (robot); what moves (the object when the tool holds it, else the tool); the frame the
+        trajectory is expressed in (``T_frame_subject``).
+    static : bool
+        A hold (the tool does not move in the task frame).
+    T_tool_subject : ndarray, shape (4, 4)
+        Grasp: the subject's pose in the tool frame (identity when the subject is the tool); the mean
+        over the demonstrations.
+    chart : TangentChart
+        Feature chart (mean rotation ``R0``).
+    gmm : GMM
+        Over ``[s, x, y, z, rx, ry, rz]``.
+    k, cv_k_values, cv_scores, cv_folds
+        The cross-validation of K.
+    s, mean, cov : ndarray, shapes (n,), (n, 6), (n, 6, 6)
+        GMR reference at uniform phases.
+    demos : list of (s_i, x_i)
+        The aligned demonstrations' phases ``(n_i,)`` and features ``(n_i, 6)``.
+    """
+
+    tool: str
+    subject: str
+    frame: str
+    static: bool
+    T_tool_subject: NDArray[np.float64]
+    chart: TangentChart
+    gmm: GMM
+    k: int
+    cv_k_values: NDArray[np.int64]
+    cv_scores: NDArray[np.float64]
+    cv_folds: int
+    s: NDArray[np.float64]
+    mean: NDArray[np.float64]
+    cov: NDArray[np.float64]
+    demos: list[tuple[NDArray[np.float64], NDArray[np.float64]]] = field(default_factory=list)
+
+    @cached_property
+    def gmr(self) -> GMR:
+        """The regression of features on phase (precomputed; ``gmr.query(s)`` costs microseconds)."""
+        return GMR(self.gmm)
+
+    @property
+    def T(self) -> NDArray[np.float64]:
+        """Reference poses ``T_frame_subject`` at :attr:`s`, shape ``(n, 4, 4)``."""
+        return self.chart.to_poses(self.mean)
+
+    def at(self, s: NDArray[np.float64] | float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Reference poses ``(m, 4, 4)`` and covariances ``(m, 6, 6)`` at phases ``s`` (by GMR)."""
+        mean, cov = self.gmr.predict(np.clip(np.atleast_1d(s), 0.0, 1.0))
+        return self.chart.to_poses(mean), cov
+
+
+@dataclass(frozen=True)
+class PrimitiveModel:
+    """One motion primitive: tool states, per-tool streams, the shared speed schedule."""
+
+    index: int
+    label: str
+    states: dict[str, str]
+    holder: str | None
+    demo_duration_s: float
+    streams: dict[str, StreamModel]
+    schedule: SpeedSchedule
+
+    def reference(self, tool: str) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """``(s (n,), T (n, 4, 4), cov (n, 6, 6))`` of ``tool``'s reference at uniform phases."""
+        st = self._stream(tool)
+        return st.s, st.T, st.cov
+
+    def timed_reference(self, tool: str, dt_s: float) -> TimedReference:
+        """``tool``'s reference resampled for reproduction every ``dt_s`` seconds along the schedule."""
+        st = self._stream(tool)
+        t, s = self.schedule.playback_phases(dt_s)
+        T, cov = st.at(s)
+        return TimedReference(t, s, T, cov, np.interp(s, self.schedule.s, self.schedule.ratio_smooth))
+
+    def _stream(self, tool: str) -> StreamModel:
+        if tool not in self.streams:
+            raise InvalidInputError(f"primitive {self.index + 1}: no tool {tool!r} (tools {list(self.streams)})")
+        return self.streams[tool]
+
+
+@dataclass(frozen=True)
+class TaskModel:
+    """A learnt task: its tools and primitives. Save with :meth:`save`, read with :meth:`load`."""
+
+    task: str
+    tools: tuple[str, ...]
+    object: str | None
+    task_frame: str | None
+    primitives: tuple[PrimitiveModel, ...]
+    thresholds: SpeedThresholds
+    sources: tuple[str, ...]
+
+    def save(self, path: str | Path) -> None:
+        """Write the JSON file described in the module docstring."""
+        Path(path).write_text(json.dumps(_to_json(self)))
+
+    @classmethod
+    def load(cls, path: str | Path) -> TaskModel:
+        """Read a task model file.
+
+        Raises
+        ------
+        DataNotFoundError
+            If there is no such file.
+        InvalidInputError
+            If it is not a task model of a version this code reads, or a field is missing; the message
+            names the file and the field.
+        """
+        path = Path(path)
+        if not path.is_file():
+            raise DataNotFoundError(f"task model {path}: not found")
+        try:
+            d = json.loads(path.read_text())
+        except json.JSONDecodeError as exc:
+            raise InvalidInputError(f"task model {path}: not JSON ({exc})") from exc
+        if not isinstance(d, dict) or d.get("schema") != SCHEMA_NAME:
+            raise InvalidInputError(f"task model {path}: not a {SCHEMA_NAME} file")
+        if d.get("version") != SCHEMA_VERSION:
+            raise InvalidInputError(f"task model {path}: version {d.get('version')}, this code reads {SCHEMA_VERSION}")
+        try:
+            return _from_json(d)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InvalidInputError(f"task model {path}: missing or malformed field {exc}") from exc
+
+
+# -- fitting -------------------------------------------------------------------------------------------
+
+
+def fit_task(
+    demos: Sequence[Demonstration],
+    *,
+    k_values: Sequence[int] = range(1, 11),
+    n_folds: int = 5,
+    reg_covar: float = 1e-4,
+    n_reference: int = 200,
+    thresholds: SpeedThresholds = DEFAULT_THRESHOLDS,
+    transition: float = 0.05,
+    static_translation_m: float = 0.002,
+    static_rotation_rad: float = 0.02,
+    progress: Callable[[str], None] | None = None,
+) -> TaskModel:
+    """Learn a task model from demonstrations (the steps in the module docstring).
+
+    Parameters
+    ----------
+    demos : sequence of Demonstration
+        At least two, with the same tools.
+    k_values, n_folds, reg_covar
+        GMM components tried, cross-validation folds, regularisation (:func:`~visuoteach.learn.gmm.fit_gmm`).
+    n_reference : int
+        Uniform phases at which the reference is stored.
+    thresholds, transition
+        Speed schedule (:func:`~visuoteach.learn.schedule.speed_schedule`).
+    static_translation_m, static_rotation_rad
+        Static-tool tolerances (:func:`~visuoteach.demo.frames.object_centric`).
+    progress : callable, optional
+        Called with a short description after each fitted stream (for progress bars).
+
+    Raises
+    ------
+    InvalidInputError
+        Fewer than two demonstrations, different tools, or a primitive without enough samples.
+    PrimitiveMismatchError
+        Demonstrations whose primitive sequences differ (every one reported, with times).
+    """
+    demos = list(demos)
+    if len(demos) < 2:
+        src = demos[0].source if demos else "(none)"
+        raise InvalidInputError(f"fit_task: a single demonstration ({src}); learning needs at least 2")
+    tools = demos[0].tools
+    for d in demos[1:]:
+        if set(d.tools) != set(tools):
+            raise InvalidInputError(f"{d.source}: tools {list(d.tools)} differ from {demos[0].source}'s {list(tools)}")
+    segs = [segment(d) for d in demos]
+    _, problems = check_sequences(segs, [d.source for d in demos])
+    if problems:
+        raise PrimitiveMismatchError("primitive sequences differ: " + "; ".join(problems))
+    grs = [grasps(d, s) for d, s in zip(demos, segs, strict=True)]
+    s_ref = np.linspace(0.0, 1.0, n_reference)
+    prims = []
+    for p in range(len(segs[0])):
+        seg0 = segs[0][p]
+        raw = [
+            object_centric(
+                d, s[p], g[p], static_translation_m=static_translation_m, static_rotation_rad=static_rotation_rad
+            )
+            for d, s, g in zip(demos, segs, grs, strict=True)
+        ]
+        static = {tool: all(r[tool].static for r in raw) for tool in tools}
+        streams = [object_centric(d, s[p], g[p], static=static) for d, s, g in zip(demos, segs, grs, strict=True)]
+        charts = {tool: TangentChart.about_mean(np.concatenate([st[tool].T for st in streams])) for tool in tools}
+        feats = [{tool: charts[tool].to_features(st[tool].T) for tool in tools} for st in streams]
+        moving = [tool for tool in tools if not static[tool]]
+        phases = _phases(streams, feats, moving or list(tools))
+        models: dict[str, StreamModel] = {}
+        for tool in tools:
+            X = np.concatenate([np.column_stack([ph[tool], f[tool]]) for ph, f in zip(phases, feats, strict=True)])
+            groups = np.concatenate([np.full(len(f[tool]), i) for i, f in enumerate(feats)])
+            where = f"primitive {p + 1} ({seg0.label}), tool {tool!r}"
+            try:
+                fit = fit_gmm(
+                    X, groups, k_values=[1] if static[tool] else k_values, n_folds=n_folds, reg_covar=reg_covar
+                )
+            except InvalidInputError as exc:
+                raise InvalidInputError(f"{where}: {exc}") from exc
+            mean, cov = GMR(fit.gmm).predict(s_ref)
+            st0 = streams[0][tool]
+            grasp = se3.mean(np.stack([st[tool].T_tool_subject for st in streams]))
+            models[tool] = StreamModel(
+                tool=tool,
+                subject=st0.subject,
+                frame=st0.frame,
+                static=static[tool],
+                T_tool_subject=grasp,
+                chart=charts[tool],
+                gmm=fit.gmm,
+                k=fit.k,
+                cv_k_values=fit.k_values,
+                cv_scores=fit.cv_scores,
+                cv_folds=fit.n_folds,
+                s=s_ref,
+                mean=mean,
+                cov=cov,
+                demos=[(ph[tool], f[tool]) for ph, f in zip(phases, feats, strict=True)],
+            )
+            if progress is not None:
+                progress(f"primitive {p + 1}, {tool}: K={fit.k}")
+        tools_for_speed = [t for t in moving if t != demos[0].task_frame] or [
+            t for t in tools if t != demos[0].task_frame
+        ]
+        duration = float(np.mean([s[p].duration_s for s in segs]))
+        sched = speed_schedule(
+            s_ref, [spread(models[t].cov) for t in tools_for_speed], duration, thresholds, transition=transition
+        )
+        prims.append(PrimitiveModel(p, seg0.label, dict(seg0.states), seg0.holder, duration, models, sched))
+    d0 = demos[0]
+    return TaskModel(
+        task=d0.task,
+        tools=tuple(tools),
+        object=d0.object_name,
+        task_frame=d0.task_frame,
+        primitives=tuple(prims),
+        thresholds=thresholds,
+        sources=tuple(d.source for d in demos),
+    )
+
+
+def _phases(streams, feats, moving: list[str]) -> list[dict[str, NDArray[np.float64]]]:
+    """DTW phases of every tool's samples, the warp computed jointly over the moving tools."""
+    base = moving[0]
+    series = []
+    for st, f in zip(streams, feats, strict=True):
+        tb = st[base].times
+        cols = [f[base]]
+        for tool in moving[1:]:
+            tt = st[tool].times
+            cols.append(np.column_stack([np.interp(tb, tt, f[tool][:, j]) for j in range(6)]))
+        series.append(np.hstack(cols))
+    al = align(series)
+    out = []
+    for st, ph in zip(streams, al.phases, strict=True):
+        tb = st[base].times
+        out.append({tool: np.interp(st[tool].times, tb, ph) for tool in st})
+    return out
+
+
+# -- JSON ----------------------------------------------------------------------------------------------
+
+
+def _a(x: Any) -> Any:
+    return np.asarray(x).tolist()
+
+
+def _to_json(m: TaskModel) -> dict[str, Any]:
+    prims = []
+    for p in m.primitives:
+        streams = {}
+        for tool, st in p.streams.items():
+            streams[tool] = {
+                "tool": st.tool,
+                "subject": st.subject,
+                "frame": st.frame,
+                "static": st.static,
+                "T_tool_subject": _a(st.T_tool_subject),
+                "R0": _a(st.chart.R0),
+                "gmm": {
+                    "weights": _a(st.gmm.weights),
+                    "means": _a(st.gmm.means),
+                    "covariances": _a(st.gmm.covariances),
+                },
+                "cv": {"k": st.k, "k_values": _a(st.cv_k_values), "scores": _a(st.cv_scores), "n_folds": st.cv_folds},
+                "reference": {"s": _a(st.s), "mean": _a(st.mean), "cov": _a(st.cov)},
+                "demos": [{"s": _a(s), "x": _a(x)} for s, x in st.demos],
+            }
+        sc = p.schedule
+        prims.append(
+            {
+                "index": p.index,
+                "label": p.label,
+                "states": p.states,
+                "holder": p.holder,
+                "demo_duration_s": p.demo_duration_s,
+                "schedule": {
+                    "s": _a(sc.s),
+                    "ratio": _a(sc.ratio),
+                    "ratio_smooth": _a(sc.ratio_smooth),
+                    "tau_s": _a(sc.tau_s),
+                },
+                "streams": streams,
+            }
+        )
+    th = m.thresholds
+    return {
+        "schema": SCHEMA_NAME,
+        "version": SCHEMA_VERSION,
+        "task": m.task,
+        "tools": list(m.tools),
+        "object": m.object,
+        "task_frame": m.task_frame,
+        "thresholds": {
+            "fast_translation_m": th.fast_translation_m,
+            "fast_rotation_rad": th.fast_rotation_rad,
+            "slow_translation_m": th.slow_translation_m,
+            "slow_rotation_rad": th.slow_rotation_rad,
+        },
+        "sources": list(m.sources),
+        "primitives": prims,
+    }
+
+
+def _from_json(d: dict[str, Any]) -> TaskModel:
+    f = np.asarray
+    prims = []
+    for p in d["primitives"]:
+        streams = {}
+        for tool, st in p["streams"].items():
+            g = st["gmm"]
+            streams[tool] = StreamModel(
+                tool=st["tool"],
+                subject=st["subject"],
+                frame=st["frame"],
+                static=bool(st["static"]),
+                T_tool_subject=f(st["T_tool_subject"], dtype=float),
+                chart=TangentChart(f(st["R0"], dtype=float)),
+                gmm=GMM(f(g["weights"], dtype=float), f(g["means"], dtype=float), f(g["covariances"], dtype=float)),
+                k=int(st["cv"]["k"]),
+                cv_k_values=f(st["cv"]["k_values"], dtype=int),
+                cv_scores=f(st["cv"]["scores"], dtype=float),
+                cv_folds=int(st["cv"]["n_folds"]),
+                s=f(st["reference"]["s"], dtype=float),
+                mean=f(st["reference"]["mean"], dtype=float),
+                cov=f(st["reference"]["cov"], dtype=float),
+                demos=[(f(x["s"], dtype=float), f(x["x"], dtype=float)) for x in st["demos"]],
+            )
+        sc = p["schedule"]
+        sched = SpeedSchedule(
+            f(sc["s"], dtype=float),
+            f(sc["ratio"], dtype=float),
+            f(sc["ratio_smooth"], dtype=float),
+            f(sc["tau_s"], dtype=float),
+            float(p["demo_duration_s"]),
+        )
+        prims.append(
+            PrimitiveModel(
+                int(p["index"]), p["label"], dict(p["states"]), p["holder"], float(p["demo_duration_s"]), streams, sched
+            )
+        )
+    return TaskModel(
+        task=d["task"],
+        tools=tuple(d["tools"]),
+        object=d["object"],
+        task_frame=d["task_frame"],
+        primitives=tuple(prims),
+        thresholds=SpeedThresholds(**d["thresholds"]),
+        sources=tuple(d["sources"]),
+    )
