@@ -39,8 +39,10 @@ def test_batched_folds_equal_separate_fits(rng):
     X[:, 0] = np.linspace(0, 1, 300)
     W = (rng.random((3, 300)) > 0.3).astype(float)
     wb, mb, cb, _ = em(X, W, 2)
+    assert wb.shape == (3, 2)
     for f in range(3):
         w1, m1, c1, _ = em(X, W[f : f + 1], 2)
+        np.testing.assert_allclose(wb[f], w1[0], atol=1e-12)
         np.testing.assert_allclose(mb[f], m1[0], atol=1e-12)
         np.testing.assert_allclose(cb[f], c1[0], atol=1e-12)
 

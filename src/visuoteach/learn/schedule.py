@@ -11,8 +11,10 @@ The sampling-rate ratio ``r`` (reproduction samples per demonstration sample) fo
 ``r = 0.5`` where ``v_t > 10 mm`` or ``v_r > 0.2 rad`` (end-point driven: down-sample, the robot moves
 faster), ``r = 2`` where ``v_t < 5 mm`` or ``v_r < 0.1 rad`` (contact driven: slow down), ``r = 1``
 otherwise. The paper's cases overlap (a small ``v_t`` with a large ``v_r``); here the slowest ratio that
-applies wins (accuracy first). For a primitive with several moving tools, which move together, the
-slowest ratio over the tools is taken at each phase. The thresholds are :class:`SpeedThresholds`.
+applies wins (accuracy first). Each tool gets its own schedule (its trajectory is relative to the object
+or the task frame, so it may run at its own rate inside a primitive); for lock-step playback of a
+primitive the slowest ratio over its moving tools is taken at each phase. The thresholds are
+:class:`SpeedThresholds`.
 
 Playback: the reference is indexed by the phase ``s`` in [0, 1]; the reproduction time ``tau`` obeys
 ``dtau/ds = r(s) * T`` with ``T`` the demonstrations' mean duration of the primitive. The step function

@@ -20,8 +20,9 @@ units)::
 
     {schema, version, task, tools, object, task_frame, thresholds{...}, sources[...],
      primitives: [{index, label, states{tool: open|closed}, holder, demo_duration_s,
-                   schedule{s, ratio, ratio_smooth, tau_s},
+                   schedule{s, ratio, ratio_smooth, tau_s, demo_duration_s}   (lock-step),
                    streams: {tool: {tool, subject, frame, static, T_tool_subject (4x4), R0 (3x3),
+                                    schedule{...} (the tool's own),
                                     gmm{weights (K), means (K x 7), covariances (K x 7 x 7)},
                                     cv{k, k_values, scores, n_folds},
                                     reference{s (n), mean (n x 6), cov (n x 6 x 6)},
@@ -35,7 +36,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 from pathlib import Path
 from typing import Any
@@ -115,6 +116,10 @@ class StreamModel:
         The cross-validation of K.
     s, mean, cov : ndarray, shapes (n,), (n, 6), (n, 6, 6)
         GMR reference at uniform phases.
+    schedule : SpeedSchedule
+        This tool's own speed schedule (from its covariance alone). Its trajectory is expressed relative
+        to the object or the task frame, so it may run at its own rate within the primitive; the
+        primitive's :attr:`PrimitiveModel.schedule` is the lock-step alternative.
     demos : list of (s_i, x_i)
         The aligned demonstrations' phases ``(n_i,)`` and features ``(n_i, 6)``.
     """
@@ -133,6 +138,7 @@ class StreamModel:
     s: NDArray[np.float64]
     mean: NDArray[np.float64]
     cov: NDArray[np.float64]
+    schedule: SpeedSchedule | None = None
     demos: list[tuple[NDArray[np.float64], NDArray[np.float64]]] = field(default_factory=list)
 
     @cached_property
@@ -153,7 +159,8 @@ class StreamModel:
 
 @dataclass(frozen=True)
 class PrimitiveModel:
-    """One motion primitive: tool states, per-tool streams, the shared speed schedule."""
+    """One motion primitive: tool states, per-tool streams, and the lock-step speed schedule (the slowest
+    ratio over the moving tools at each phase)."""
 
     index: int
     label: str
@@ -168,12 +175,17 @@ class PrimitiveModel:
         st = self._stream(tool)
         return st.s, st.T, st.cov
 
-    def timed_reference(self, tool: str, dt_s: float) -> TimedReference:
-        """``tool``'s reference resampled for reproduction every ``dt_s`` seconds along the schedule."""
+    def timed_reference(self, tool: str, dt_s: float, *, lock_step: bool = False) -> TimedReference:
+        """``tool``'s reference resampled for reproduction every ``dt_s`` seconds.
+
+        Along the tool's own schedule, or with ``lock_step`` (and for static tools) along the
+        primitive's schedule, which every tool shares.
+        """
         st = self._stream(tool)
-        t, s = self.schedule.playback_phases(dt_s)
+        sched = self.schedule if lock_step or st.schedule is None else st.schedule
+        t, s = sched.playback_phases(dt_s)
         T, cov = st.at(s)
-        return TimedReference(t, s, T, cov, np.interp(s, self.schedule.s, self.schedule.ratio_smooth))
+        return TimedReference(t, s, T, cov, np.interp(s, sched.s, sched.ratio_smooth))
 
     def _stream(self, tool: str) -> StreamModel:
         if tool not in self.streams:
@@ -335,6 +347,11 @@ def fit_task(
         sched = speed_schedule(
             s_ref, [spread(models[t].cov) for t in tools_for_speed], duration, thresholds, transition=transition
         )
+        for t in tools:
+            own = sched
+            if t in moving and t != demos[0].task_frame:
+                own = speed_schedule(s_ref, [spread(models[t].cov)], duration, thresholds, transition=transition)
+            models[t] = replace(models[t], schedule=own)
         prims.append(PrimitiveModel(p, seg0.label, dict(seg0.states), seg0.holder, duration, models, sched))
     d0 = demos[0]
     return TaskModel(
@@ -393,9 +410,9 @@ def _to_json(m: TaskModel) -> dict[str, Any]:
                 },
                 "cv": {"k": st.k, "k_values": _a(st.cv_k_values), "scores": _a(st.cv_scores), "n_folds": st.cv_folds},
                 "reference": {"s": _a(st.s), "mean": _a(st.mean), "cov": _a(st.cov)},
+                "schedule": _sched_json(st.schedule) if st.schedule is not None else None,
                 "demos": [{"s": _a(s), "x": _a(x)} for s, x in st.demos],
             }
-        sc = p.schedule
         prims.append(
             {
                 "index": p.index,
@@ -403,12 +420,7 @@ def _to_json(m: TaskModel) -> dict[str, Any]:
                 "states": p.states,
                 "holder": p.holder,
                 "demo_duration_s": p.demo_duration_s,
-                "schedule": {
-                    "s": _a(sc.s),
-                    "ratio": _a(sc.ratio),
-                    "ratio_smooth": _a(sc.ratio_smooth),
-                    "tau_s": _a(sc.tau_s),
-                },
+                "schedule": _sched_json(p.schedule),
                 "streams": streams,
             }
         )
@@ -429,6 +441,27 @@ def _to_json(m: TaskModel) -> dict[str, Any]:
         "sources": list(m.sources),
         "primitives": prims,
     }
+
+
+def _sched_json(sc: SpeedSchedule) -> dict[str, Any]:
+    return {
+        "s": _a(sc.s),
+        "ratio": _a(sc.ratio),
+        "ratio_smooth": _a(sc.ratio_smooth),
+        "tau_s": _a(sc.tau_s),
+        "demo_duration_s": sc.demo_duration_s,
+    }
+
+
+def _sched_from(sc: dict[str, Any]) -> SpeedSchedule:
+    f = np.asarray
+    return SpeedSchedule(
+        f(sc["s"], dtype=float),
+        f(sc["ratio"], dtype=float),
+        f(sc["ratio_smooth"], dtype=float),
+        f(sc["tau_s"], dtype=float),
+        float(sc["demo_duration_s"]),
+    )
 
 
 def _from_json(d: dict[str, Any]) -> TaskModel:
@@ -453,16 +486,10 @@ def _from_json(d: dict[str, Any]) -> TaskModel:
                 s=f(st["reference"]["s"], dtype=float),
                 mean=f(st["reference"]["mean"], dtype=float),
                 cov=f(st["reference"]["cov"], dtype=float),
+                schedule=_sched_from(st["schedule"]) if st.get("schedule") else None,
                 demos=[(f(x["s"], dtype=float), f(x["x"], dtype=float)) for x in st["demos"]],
             )
-        sc = p["schedule"]
-        sched = SpeedSchedule(
-            f(sc["s"], dtype=float),
-            f(sc["ratio"], dtype=float),
-            f(sc["ratio_smooth"], dtype=float),
-            f(sc["tau_s"], dtype=float),
-            float(p["demo_duration_s"]),
-        )
+        sched = _sched_from(p["schedule"])
         prims.append(
             PrimitiveModel(
                 int(p["index"]), p["label"], dict(p["states"]), p["holder"], float(p["demo_duration_s"]), streams, sched

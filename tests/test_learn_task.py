@@ -1,0 +1,137 @@
+"""The whole pipeline: synthetic sewing, orientation wrap and sign flips, bad input, the model file."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from visuoteach.demo import Demonstration, ToolEvent
+from visuoteach.demo.importers import load_robottasks
+from visuoteach.demo.segment import PrimitiveMismatchError
+from visuoteach.demo.synthetic import T_B_NEEDLE, sewing_demos
+from visuoteach.errors import InvalidInputError
+from visuoteach.geometry import se3
+from visuoteach.learn import TaskModel, fit_task
+
+FAST = {"k_values": range(1, 5), "n_reference": 100}
+
+
+@pytest.fixture(scope="module")
+def sewing():
+    demos = sewing_demos(4, seed=7, n_per_primitive=60)
+    return demos, fit_task(demos, **FAST)
+
+
+def test_sewing_model(sewing):
+    demos, model = sewing
+    assert model.task == "sewing" and model.object == "needle" and model.task_frame == "mandrel"
+    assert len(model.primitives) == 5
+    p1, p3 = model.primitives[0], model.primitives[2]
+    assert (p1.streams["A"].subject, p1.streams["A"].frame) == ("needle", "mandrel")
+    assert (p1.streams["B"].subject, p1.streams["B"].frame) == ("B", "needle")
+    assert (p3.streams["B"].subject, p3.streams["A"].frame) == ("needle", "needle")
+    assert all(p.streams["mandrel"].static for p in model.primitives)
+    # B's grasp, found at the hand-over in each demo, averages to the true one.
+    g = p3.streams["B"].T_tool_subject
+    assert se3.translation_distance(g, T_B_NEEDLE) < 2e-4 and se3.rotation_angle(g, T_B_NEEDLE) < 3e-3
+    # In primitive 1, B's reference approaches its grasp on the needle, inv(T_B_needle): with four
+    # demonstrations whose start poses vary in all six dimensions grouped CV keeps few components, so the
+    # mean reaches it only to within the demos' spread; it is still much nearer at the end than at the start.
+    _, T, cov = p1.reference("B")
+    d_end = se3.translation_distance(T[-1], se3.inv(T_B_NEEDLE))
+    assert d_end < 0.01 and d_end < 0.3 * se3.translation_distance(T[0], se3.inv(T_B_NEEDLE))
+    # Its covariance: the demos agree more near the grasp than far from it (v_t shrinks).
+    assert np.linalg.eigvalsh(cov[-1, :3, :3])[-1] <= np.linalg.eigvalsh(cov[0, :3, :3])[-1] * 1.0001
+    # Every demo's aligned phases span [0, 1].
+    for s, x in p1.streams["A"].demos:
+        assert s[0] < 0.02 and s[-1] > 0.98 and x.shape == (len(s), 6)
+    for p in model.primitives:
+        assert set(np.unique(p.schedule.ratio)) <= {0.5, 1.0, 2.0}
+        assert p.schedule.duration_s >= 0.5 * p.demo_duration_s
+
+
+def test_timed_reference_and_file_round_trip(sewing, tmp_path):
+    _, model = sewing
+    ref = model.primitives[0].timed_reference("A", 0.01)
+    assert ref.t[0] == 0 and ref.s[-1] == pytest.approx(1.0) and ref.T.shape == (len(ref.t), 4, 4)
+    np.testing.assert_allclose(np.diff(ref.t)[:-1], 0.01)
+    model.save(tmp_path / "task.json")
+    back = TaskModel.load(tmp_path / "task.json")
+    assert back.tools == model.tools and len(back.primitives) == 5
+    for p, q in zip(model.primitives, back.primitives, strict=True):
+        for tool in p.streams:
+            np.testing.assert_allclose(q.streams[tool].T, p.streams[tool].T, atol=1e-12)
+            np.testing.assert_allclose(q.streams[tool].at(0.37)[1], p.streams[tool].at(0.37)[1], atol=1e-15)
+        np.testing.assert_array_equal(q.schedule.tau_s, p.schedule.tau_s)
+    (tmp_path / "bad.json").write_text('{"schema": "visuoteach.task_model", "version": 99}')
+    with pytest.raises(InvalidInputError, match=r"bad.json: version 99"):
+        TaskModel.load(tmp_path / "bad.json")
+
+
+def _yaw_demo(rng, i):
+    n = int(rng.integers(150, 220))
+    u = np.linspace(0, 1, n)
+    w = u + 0.2 * np.sin(np.pi * u) * (1 - u) * rng.uniform(-1, 1)
+    yaw = 2.6 + 1.1 * w + rng.normal(0, 0.005)  # from 2.6 rad through pi to 3.7 rad
+    R = Rotation.from_euler("zyx", np.column_stack([yaw, 0.2 * w, np.full(n, 0.1)]))
+    T = se3.make(R.as_matrix(), np.column_stack([0.3 * w, 0.1 * w**2, np.full(n, 0.5)]) + rng.normal(0, 1e-3, 3))
+    return Demonstration({"tool": u * 3.0}, {"tool": T}, (), {"tools": ["tool"], "task": "yaw"}, f"yaw[{i}]")
+
+
+def test_rotation_across_pi_has_no_jump(rng):
+    demos = [_yaw_demo(rng, i) for i in range(5)]
+    eul = Rotation.from_matrix(demos[0].poses["tool"][:, :3, :3]).as_euler("zyx")
+    assert np.abs(np.diff(eul[:, 0])).max() > 6  # the input's Euler yaw wraps
+    model = fit_task(demos, **FAST)
+    s, T, _ = model.primitives[0].reference("tool")
+    steps = se3.rotation_angle(T[:-1], T[1:])
+    assert steps.max() < 0.05
+    truth = Rotation.from_euler("zyx", np.column_stack([2.6 + 1.1 * s, 0.2 * s, np.full(len(s), 0.1)])).as_matrix()
+    assert se3.rotation_angle(T, se3.make(truth)).max() < 0.03
+
+
+def test_quaternion_sign_flips_do_not_matter(tmp_path, rng):
+    n = 120
+    u = np.linspace(0, 1, n)
+    arr = []
+    for _ in range(3):
+        q = Rotation.from_rotvec(np.outer(u, [0.0, 0.0, 2.0]) + rng.normal(0, 0.01, 3)).as_quat()  # x,y,z,w
+        p = np.column_stack([40 + 5 * u, -20 + u, 20 + u**2]) + rng.normal(0, 0.1, 3)
+        arr.append(np.column_stack([p, q[:, 3:], q[:, :3]]))  # the set's layout: p, qw, qx, qy, qz
+    arr = np.array(arr)
+    flipped = arr.copy()
+    flip = rng.random((3, n)) < 0.5
+    flipped[..., 3:][flip] *= -1
+    np.save(tmp_path / "plain.npy", arr)
+    np.save(tmp_path / "flipped.npy", flipped)
+    a, b = load_robottasks(tmp_path / "plain.npy"), load_robottasks(tmp_path / "flipped.npy")
+    np.testing.assert_allclose(b[1].poses["panda"], a[1].poses["panda"], atol=1e-12)
+    ma, mb = fit_task(a, **FAST), fit_task(b, **FAST)
+    np.testing.assert_allclose(mb.primitives[0].streams["panda"].T, ma.primitives[0].streams["panda"].T, atol=1e-9)
+
+
+def test_bad_input(sewing):
+    demos, _ = sewing
+    with pytest.raises(InvalidInputError, match=r"a single demonstration \(synthetic\[0\]\)"):
+        fit_task(demos[:1])
+    ev = list(demos[1].events)
+    t_bad = 0.5 * (ev[0].t + ev[1].t)
+    odd = demos[1].with_events(
+        sorted([*ev, ToolEvent(t_bad, "B", "open"), ToolEvent(t_bad + 0.1, "B", "closed")], key=lambda e: e.t)
+    )
+    with pytest.raises(PrimitiveMismatchError, match=rf"synthetic\[1\]: primitive 3 .* at t={t_bad:.3f} s"):
+        fit_task([demos[0], odd, demos[2]])
+    T = np.array(demos[0].poses["A"])
+    T[10, 0, 3] = np.nan
+    with pytest.raises(InvalidInputError, match=r"synthetic\[0\]: tool 'A': NaN pose at t="):
+        Demonstration(demos[0].times, {**demos[0].poses, "A": T}, demos[0].events, demos[0].metadata, "synthetic[0]")
+    other = Demonstration(
+        {"A": demos[1].times["A"], "B": demos[1].times["B"]},
+        {"A": demos[1].poses["A"], "B": demos[1].poses["B"]},
+        (),
+        {"tools": ["A", "B"]},
+        "two-tools",
+    )
+    with pytest.raises(InvalidInputError, match="two-tools: tools"):
+        fit_task([demos[0], other])
