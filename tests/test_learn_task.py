@@ -25,6 +25,7 @@ def sewing():
 
 def test_sewing_model(sewing):
     demos, model = sewing
+    assert model.sources == tuple(d.source for d in demos)
     assert model.task == "sewing" and model.object == "needle" and model.task_frame == "mandrel"
     assert len(model.primitives) == 5
     p1, p3 = model.primitives[0], model.primitives[2]
