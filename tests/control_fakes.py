@@ -13,15 +13,23 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
+from visuoteach.control._so3 import pose_inv, rot_exp
 from visuoteach.control.driver import JointLimitError, RobotState, UnreachableError
 from visuoteach.geometry import se3
 from visuoteach.vision.records import ToolPose
 
 
 def _zyz(a: float, b: float, c: float) -> np.ndarray:
-    return Rotation.from_euler("ZYZ", [a, b, c]).as_matrix()
+    """Rz(a) @ Ry(b) @ Rz(c), written out (scipy's Rotation costs ~60 us a call, too slow at 1 kHz)."""
+    ca, sa, cb, sb, cc, sc = math.cos(a), math.sin(a), math.cos(b), math.sin(b), math.cos(c), math.sin(c)
+    return np.array(
+        [
+            [ca * cb * cc - sa * sc, -ca * cb * sc - sa * cc, ca * sb],
+            [sa * cb * cc + ca * sc, -sa * cb * sc + ca * cc, sa * sb],
+            [-sb * cc, sb * sc, cb],
+        ]
+    )
 
 
 @dataclass
@@ -30,22 +38,30 @@ class ArmModel:
 
     T_mount: np.ndarray = field(default_factory=lambda: np.eye(4))
     q_offset: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    q_scale: np.ndarray = field(default_factory=lambda: np.ones(6))
     T_link: np.ndarray = field(default_factory=lambda: se3.make(None, [0.0, 0.0, 0.08]))
     T_ee_tool: np.ndarray = field(default_factory=lambda: se3.make(None, [0.0, 0.0, 0.12]))
 
     def fk(self, q: np.ndarray) -> np.ndarray:
-        qq = np.asarray(q, dtype=float) + self.q_offset
-        return self.T_mount @ se3.make(_zyz(qq[3], qq[4], qq[5]), qq[:3]) @ self.T_link
+        qq = (np.asarray(q, dtype=float) * self.q_scale + self.q_offset).tolist()
+        T = np.eye(4)
+        T[:3, :3] = _zyz(qq[3], qq[4], qq[5])
+        T[:3, 3] = qq[:3]
+        return self.T_mount @ T @ self.T_link
 
 
-def perturbed(model: ArmModel, rng: np.random.Generator, scale_m: float = 2e-3, scale_rad: float = 3e-3) -> ArmModel:
-    """A 'true' arm: the model with errors of about ``scale_m`` and ``scale_rad`` in each parameter."""
+def perturbed(
+    model: ArmModel, rng: np.random.Generator, scale_m: float = 2e-3, scale_rad: float = 3e-3, scale_ratio: float = 0.0
+) -> ArmModel:
+    """A 'true' arm: the model with errors of about ``scale_m`` and ``scale_rad`` in each parameter and
+    ``scale_ratio`` in the prismatic joints' scale (a transmission error, growing with the travel)."""
     return ArmModel(
         T_mount=model.T_mount @ se3.from_rotvec(rng.normal(scale=scale_rad, size=3), rng.normal(scale=scale_m, size=3)),
         q_offset=model.q_offset
         + np.concatenate([rng.normal(scale=scale_m, size=3), rng.normal(scale=scale_rad, size=3)]),
         T_link=model.T_link @ se3.from_rotvec(rng.normal(scale=scale_rad, size=3), rng.normal(scale=scale_m, size=3)),
         T_ee_tool=model.T_ee_tool @ se3.make(None, rng.normal(scale=scale_m / 2, size=3)),
+        q_scale=model.q_scale * (1.0 + np.concatenate([rng.normal(scale=scale_ratio, size=3), np.zeros(3)])),
     )
 
 
@@ -57,6 +73,7 @@ class FakeArm:
         self.cell = cell
         self.model = model
         self.truth = truth
+        self._mount_inv, self._link_inv = pose_inv(model.T_mount), pose_inv(model.T_link)
         self.q = np.array(q0, dtype=float)
         self.jaw_closed = False
         self.jaw_log: list[tuple[float, bool]] = []
@@ -95,14 +112,14 @@ class FakeArm:
         self.n_commands += 1
 
     def inverse_kinematics(self, T_base_ee: np.ndarray) -> np.ndarray:
-        M = se3.inv(self.model.T_mount) @ T_base_ee @ se3.inv(self.model.T_link)
+        M = self._mount_inv @ T_base_ee @ self._link_inv
         R = M[:3, :3]
         b = math.atan2(math.hypot(R[0, 2], R[1, 2]), R[2, 2])
         if b < 1e-6:
             raise UnreachableError(f"robot {self.name}: wrist singularity")
         a = math.atan2(R[1, 2], R[0, 2])
         c = math.atan2(R[2, 1], -R[2, 0])
-        q = np.array([*M[:3, 3], a, b, c]) - self.model.q_offset
+        q = (np.array([*M[:3, 3], a, b, c]) - self.model.q_offset) / self.model.q_scale
         # Stay on the revolution of the wrist angles nearest the current configuration.
         for j in (3, 5):
             q[j] += 2 * np.pi * np.round((self.q[j] - q[j]) / (2 * np.pi))
@@ -142,7 +159,7 @@ class FakeCamera:
     def measure(self, T_true: np.ndarray) -> np.ndarray:
         Z = T_true.copy()
         Z[:3, 3] += self.rng.normal(scale=self.noise_m, size=3)
-        Z[:3, :3] = Z[:3, :3] @ Rotation.from_rotvec(self.rng.normal(scale=self.noise_rad, size=3)).as_matrix()
+        Z[:3, :3] = Z[:3, :3] @ rot_exp(self.rng.normal(scale=self.noise_rad, size=3))
         return Z
 
 
@@ -158,13 +175,11 @@ class FakeCell:
         self.tools: dict[str, str] = {}  # tool name -> arm name
         self.T_cam_base: dict[str, np.ndarray] = {}
         self._queue: list[ToolPose] = []
-        self.truth_log: dict[str, list[tuple[float, np.ndarray]]] = {}
 
     def add_arm(self, arm: FakeArm, tool: str, T_cam_base: np.ndarray) -> None:
         self.arms[arm.name] = arm
         self.tools[tool] = arm.name
         self.T_cam_base[arm.name] = T_cam_base
-        self.truth_log[arm.name] = []
 
     def true_T_cam_tool(self, tool: str) -> np.ndarray:
         name = self.tools[tool]
@@ -189,14 +204,17 @@ class FakeCell:
                 self._queue.append(ToolPose(t=tc, tool=tool, T_cam_tool=cam.measure(T), status="detected"))
             self._next_capture = round((tc + 1.0 / cam.rate_hz) * 1e9) / 1e9
         self._t = max(self._t, t)
-        for name, arm in self.arms.items():
-            self.truth_log[name].append((self._t, arm.true_T_base_tool()))
 
     # Pose source
     def poll(self) -> list[ToolPose]:
-        ready = [p for p in self._queue if p.t + self.camera.latency_s <= self._t + 1e-12]
-        self._queue = [p for p in self._queue if p.t + self.camera.latency_s > self._t + 1e-12]
-        return ready
+        q, horizon = self._queue, self._t + 1e-12 - self.camera.latency_s
+        if not q or q[0].t > horizon:
+            return []
+        i = 0
+        while i < len(q) and q[i].t <= horizon:
+            i += 1
+        self._queue = q[i:]
+        return q[:i]
 
 
 def make_cell(
@@ -206,13 +224,14 @@ def make_cell(
     names: tuple[str, ...] = ("A",),
     error_m: float = 2e-3,
     error_rad: float = 3e-3,
+    error_ratio: float = 0.0,
 ) -> FakeCell:
     """A cell with arms ``names`` (tools ``tool_<name>``), each with a few mm of kinematic error."""
     rng = np.random.default_rng(seed)
     cell = FakeCell(camera=camera or FakeCamera(seed=seed + 1))
     for i, name in enumerate(names):
         model = ArmModel()
-        truth = perturbed(model, rng, error_m, error_rad)
+        truth = perturbed(model, rng, error_m, error_rad, error_ratio)
         q0 = np.array([0.3 + 0.1 * i, 0.0, 0.2, 0.2, np.pi / 2, 0.1])
         arm = FakeArm(name, cell, model, truth, q0)
         T_cam_base = se3.from_rotvec([np.pi * 0.9, 0.1 * i, 0.2], [0.2 * i - 0.3, 0.1, 0.9])

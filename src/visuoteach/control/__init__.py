@@ -1,8 +1,9 @@
-"""Reproduction: the robot driver protocol, the dual-rate Kalman filter (and, as they land, registration,
-servoing and the executor)."""
+"""Reproduction: the robot driver protocol, registration of robots to the camera, the dual-rate Kalman
+filter, PBVS look-and-move and the multi-robot executor."""
 
 from visuoteach.control.driver import Clock, JointLimitError, RobotDriver, RobotState, UnreachableError
 from visuoteach.control.kalman import PAPER_Q, PAPER_R, DualRateKalman, noise_from_mm_rad
+from visuoteach.control.pbvs import PBVS, ServoLimits, open_loop_estimate, target_tool_poses
 from visuoteach.control.registration import (
     NoiseEstimate,
     PoseSource,
@@ -19,6 +20,7 @@ from visuoteach.control.registration import (
 __all__ = [
     "PAPER_Q",
     "PAPER_R",
+    "PBVS",
     "Clock",
     "DualRateKalman",
     "JointLimitError",
@@ -28,12 +30,15 @@ __all__ = [
     "RobotDriver",
     "RobotRegistration",
     "RobotState",
+    "ServoLimits",
     "UnreachableError",
     "estimate_measurement_noise",
     "load_registration",
     "noise_from_mm_rad",
+    "open_loop_estimate",
     "register_robot",
     "registration_poses",
     "run_noise_experiment",
     "save_registration",
+    "target_tool_poses",
 ]
