@@ -11,7 +11,7 @@ import sys
 
 import click
 
-from visuoteach.cli import calibrate as _calibrate  # noqa: F401  (registers the command)
+from visuoteach.cli import calibrate, markers  # noqa: F401  (register the commands)
 from visuoteach.cli import doctor as _doctor  # noqa: F401  (registers the command)
 from visuoteach.cli._app import app, console, err_console
 from visuoteach.errors import VisuoteachError
