@@ -39,7 +39,7 @@ from numpy.typing import NDArray
 from visuoteach.errors import DataNotFoundError, InvalidInputError
 from visuoteach.vision.camera import CameraModel, StereoRig
 
-__all__ = ["RIG_FORMAT", "RIG_VERSION", "load_rig", "save_rig"]
+__all__ = ["RIG_FORMAT", "RIG_VERSION", "load_camera", "load_rig", "save_rig"]
 
 RIG_FORMAT = "visuoteach-rig"
 RIG_VERSION = 1
@@ -111,20 +111,70 @@ def save_rig(rig: StereoRig, path: str | Path) -> None:
         fs.release()
 
 
-def _matrix(fs: cv2.FileStorage, name: str, shapes: tuple[tuple[int, ...], ...], path: Path) -> NDArray[np.float64]:
+def _open(path: Path, what: str) -> cv2.FileStorage:
+    if not path.is_file():
+        raise DataNotFoundError(f"{what} {path} not found")
+    try:
+        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+        opened = fs.isOpened()
+    except Exception as exc:  # cv2 raises cv2.error, or SystemError wrapping it, on a parse error
+        msg = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
+        raise InvalidInputError(f"{what} {path}: not a readable OpenCV FileStorage YAML file ({msg})") from None
+    if not opened:
+        raise InvalidInputError(f"{what} {path}: not a readable OpenCV FileStorage YAML file")
+    return fs
+
+
+def _matrix(
+    fs: cv2.FileStorage, name: str, shapes: tuple[tuple[int, ...], ...], path: Path, what: str = "rig file"
+) -> NDArray[np.float64]:
     node = fs.getNode(name)
     if node.empty() or node.isNone():
-        raise InvalidInputError(f"rig file {path}: field {name!r} is missing")
+        raise InvalidInputError(f"{what} {path}: field {name!r} is missing")
     m = node.mat()
     if m is None:
-        raise InvalidInputError(f"rig file {path}: field {name!r} is not an OpenCV matrix")
+        raise InvalidInputError(f"{what} {path}: field {name!r} is not an OpenCV matrix")
     m = np.asarray(m, dtype=float)
     if m.shape not in shapes:
         want = " or ".join("x".join(map(str, s)) for s in shapes)
-        raise InvalidInputError(f"rig file {path}: field {name!r} must be {want}, got {'x'.join(map(str, m.shape))}")
+        raise InvalidInputError(f"{what} {path}: field {name!r} must be {want}, got {'x'.join(map(str, m.shape))}")
     if not np.isfinite(m).all():
-        raise InvalidInputError(f"rig file {path}: field {name!r} has non-finite entries")
+        raise InvalidInputError(f"{what} {path}: field {name!r} has non-finite entries")
     return m
+
+
+_DIST_SHAPES = tuple((1, n) for n in (4, 5, 8, 12, 14)) + tuple((n, 1) for n in (4, 5, 8, 12, 14))
+
+
+def load_camera(path: str | Path) -> CameraModel:
+    """Read one camera from an OpenCV calibration file (``camera_matrix``, ``distortion_coefficients``,
+    ``image_width``, ``image_height``, as OpenCV's calibration samples write them).
+
+    Raises
+    ------
+    DataNotFoundError
+        If the file does not exist.
+    InvalidInputError
+        If a field is missing or malformed; the message names the file and the field.
+    """
+    path = Path(path)
+    what = "camera file"
+    fs = _open(path, what)
+    try:
+        K = _matrix(fs, "camera_matrix", ((3, 3),), path, what)
+        D = _matrix(fs, "distortion_coefficients", _DIST_SHAPES, path, what)
+        size = []
+        for name in ("image_width", "image_height"):
+            node = fs.getNode(name)
+            if node.empty() or not node.isInt() or node.real() <= 0:
+                raise InvalidInputError(f"{what} {path}: field {name!r} must be a positive integer")
+            size.append(int(node.real()))
+    finally:
+        fs.release()
+    try:
+        return CameraModel(K, D.ravel(), (size[0], size[1]))
+    except InvalidInputError as exc:
+        raise InvalidInputError(f"{what} {path}: {exc}") from None
 
 
 def _read_value(node: cv2.FileNode) -> Any:
@@ -151,16 +201,7 @@ def load_rig(path: str | Path) -> StereoRig:
         names the file and the field.
     """
     path = Path(path)
-    if not path.is_file():
-        raise DataNotFoundError(f"rig file {path} not found")
-    try:
-        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-        opened = fs.isOpened()
-    except Exception as exc:  # cv2 raises cv2.error, or SystemError wrapping it, on a parse error
-        msg = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
-        raise InvalidInputError(f"rig file {path}: not a readable OpenCV FileStorage YAML file ({msg})") from None
-    if not opened:
-        raise InvalidInputError(f"rig file {path}: not a readable OpenCV FileStorage YAML file")
+    fs = _open(path, "rig file")
     try:
         fmt = fs.getNode("format")
         if not fmt.empty() and fmt.isString() and fmt.string() != RIG_FORMAT:
@@ -177,11 +218,10 @@ def load_rig(path: str | Path) -> StereoRig:
         ):
             raise InvalidInputError(f"rig file {path}: field 'image_size' must be [width, height] in pixels")
         image_size = (int(size[0]), int(size[1]))
-        dist_shapes = tuple((1, n) for n in (4, 5, 8, 12, 14)) + tuple((n, 1) for n in (4, 5, 8, 12, 14))
         K1 = _matrix(fs, "K1", ((3, 3),), path)
-        D1 = _matrix(fs, "D1", dist_shapes, path)
+        D1 = _matrix(fs, "D1", _DIST_SHAPES, path)
         K2 = _matrix(fs, "K2", ((3, 3),), path)
-        D2 = _matrix(fs, "D2", dist_shapes, path)
+        D2 = _matrix(fs, "D2", _DIST_SHAPES, path)
         R = _matrix(fs, "R", ((3, 3),), path)
         T = _matrix(fs, "T", ((3, 1), (1, 3)), path)
         rms_node = fs.getNode("rms")
