@@ -234,7 +234,7 @@ def charuco_scene():
     truth = StereoRig(left, right, T_right_left)
     board_img = CHARUCO.cv_board().generateImage((8 * PX_PER_SQUARE, 6 * PX_PER_SQUARE), marginSize=0)
     centre = np.array([0.12, 0.09, 0.0])
-    lefts, rights = [], []
+    lefts, rights, images = [], [], []
     while len(lefts) < 10:
         rot = se3.from_rotvec(rng.uniform(-0.5, 0.5, 3) * [1, 1, 0.6])
         T_cam_board = se3.make(t=np.array([0.05, 0.0, 0.0]) + rng.uniform([-0.1, -0.07, 0.45], [0.05, 0.07, 0.65]))
@@ -248,11 +248,12 @@ def charuco_scene():
         if len(common) >= 20:
             lefts.append(vl.subset(common))
             rights.append(vr.subset(common))
-    return truth, lefts, rights, img_l, T_cam_board
+            images.append((img_l, img_r))
+    return truth, lefts, rights, img_l, T_cam_board, images
 
 
 def test_charuco_stereo_recovers_known_rig(charuco_scene):
-    truth, lefts, rights, _, _ = charuco_scene
+    truth, lefts, rights, _, _, _ = charuco_scene
     rig, dropped = calibrate_views(lefts, rights, (640, 480))
     assert dropped == []
     assert rig.rms_px < 0.15
@@ -265,7 +266,7 @@ def test_charuco_stereo_recovers_known_rig(charuco_scene):
 
 
 def test_charuco_board_pose_matches_truth(charuco_scene):
-    truth, _, _, img_l, T_cam_board = charuco_scene
+    truth, _, _, img_l, T_cam_board, _ = charuco_scene
     view = detect_board(img_l, CHARUCO)
     T = estimate_board_pose(view, truth.left)
     assert se3.translation_distance(T, T_cam_board) < 0.002
@@ -373,8 +374,8 @@ def test_cli_calibrate_errors_are_one_line(data_root, tmp_path, capsys, left, ri
         folder.mkdir()
         for i, p in enumerate(sorted(d.glob("right0*.jpg"))):
             image = cv2.imread(str(p))
-            name = "small.png" if i == 8 else p.name
-            cv2.imwrite(str(folder / name), cv2.resize(image, (320, 240)) if i == 8 else image)
+            name = "a_small.png" if i == 0 else p.name
+            cv2.imwrite(str(folder / name), cv2.resize(image, (320, 240)) if i == 0 else image)
         right_arg = str(folder)
     else:
         right_arg = str(d / right)
@@ -385,3 +386,40 @@ def test_cli_calibrate_errors_are_one_line(data_root, tmp_path, capsys, left, ri
     assert code == 1
     assert len(err.splitlines()) == 1 and err.startswith("visuoteach: error:")
     assert re.search(words, err), err
+
+
+def test_cli_calibrate_charuco_images(charuco_scene, tmp_path, capsys):
+    from visuoteach.cli import main
+
+    truth, _, _, _, _, images = charuco_scene
+    (tmp_path / "L").mkdir()
+    (tmp_path / "R").mkdir()
+    for i, (img_l, img_r) in enumerate(images[:7]):
+        cv2.imwrite(str(tmp_path / "L" / f"l{i}.png"), img_l)
+        cv2.imwrite(str(tmp_path / "R" / f"r{i}.png"), img_r)
+    cv2.imwrite(str(tmp_path / "L" / "l9.png"), np.full((480, 640), 90, np.uint8))
+    cv2.imwrite(str(tmp_path / "R" / "r9.png"), images[7][1])
+    out = tmp_path / "rig.yaml"
+    code = main(["calibrate", "--left", str(tmp_path / "L"), "--right", str(tmp_path / "R" / "*.png"),
+                 "--board", str(CHARUCO), "-o", str(out)])  # fmt: skip
+    text = capsys.readouterr().out
+    assert code == 0, text
+    assert "pairs used 7 of 8, skipped 1" in text and "l9.png | r9.png: board not found in left image" in text
+    rig = load_rig(out)
+    assert rig.meta["board"] == "charuco:8x6:0.03:0.022:DICT_4X4_50"
+    assert np.allclose(np.diag(rig.left.K)[:2], np.diag(truth.left.K)[:2], rtol=0.01)
+    assert se3.translation_distance(rig.T_right_left, truth.T_right_left) < 0.001
+
+
+def test_joint_refinement_beats_fixed_intrinsics_on_truth(charuco_scene):
+    # Why calibrate_views keeps the lower-RMS mode: on this scene the joint (maximum-likelihood) refinement also
+    # lands closer to the true extrinsics than fixing the per-camera intrinsics.
+    truth, lefts, rights, _, _, _ = charuco_scene
+    fixed, _ = calibrate_views(lefts, rights, (640, 480), fix_intrinsics=True)
+    joint, _ = calibrate_views(lefts, rights, (640, 480), fix_intrinsics=False)
+    assert joint.rms_px <= fixed.rms_px
+    assert joint.meta["intrinsics"] == "joint" and fixed.meta["intrinsics"] == "fixed"
+    err = {k: se3.translation_distance(r.T_right_left, truth.T_right_left) for k, r in (("f", fixed), ("j", joint))}
+    assert err["j"] < err["f"]
+    ang = {k: se3.rotation_angle(r.T_right_left, truth.T_right_left) for k, r in (("f", fixed), ("j", joint))}
+    assert ang["j"] < ang["f"]
