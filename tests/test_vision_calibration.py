@@ -184,7 +184,7 @@ def test_mismatched_image_sizes_and_missing_files(data_root, tmp_path):
     small = tmp_path / "small.png"
     cv2.imwrite(str(small), np.zeros((240, 320), np.uint8))
     with pytest.raises(InvalidInputError, match=r"small.png: size 320x240 differs from 640x480"):
-        detect_pairs([*left[:2], small], right[:3], BOARD)
+        detect_pairs([*left[:2], small], right[:3], BOARD, method="classic")
     with pytest.raises(DataNotFoundError, match=r"nope\.jpg not found"):
         detect_pairs([tmp_path / "nope.jpg"], right[:1], BOARD)
     junk = tmp_path / "junk.jpg"

@@ -8,9 +8,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from visuoteach.errors import DataNotFoundError, InvalidInputError
-from visuoteach.vision.frames import FrameSource
+from visuoteach.vision.frames import Frame, FrameSource
 from visuoteach.vision.sources import (
     ImageFolderStream,
     IndexPairs,
@@ -18,6 +20,7 @@ from visuoteach.vision.sources import (
     TimestampPairs,
     VideoFileStream,
     open_image_folders,
+    open_stereo,
     open_videos,
 )
 
@@ -228,3 +231,54 @@ def test_bad_pairing_arguments(tmp_path):
         ImageFolderStream(folder, timestamps=tmp_path / "missing.txt")
     with pytest.raises(InvalidInputError, match="tolerance"):
         TimestampPairs(ImageFolderStream(folder), ImageFolderStream(folder), -1.0)
+
+
+class _ListStream:
+    """An in-memory stream: frame k's single pixel holds k."""
+
+    image_size = (1, 1)
+
+    def __init__(self, times):
+        self.times, self.k = list(times), 0
+
+    def read(self):
+        if self.k >= len(self.times):
+            return None
+        self.k += 1
+        return Frame(np.array([[self.k - 1]], np.uint8), self.times[self.k - 1], self.times[self.k - 1])
+
+    def close(self):
+        pass
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.lists(st.floats(0.001, 0.06), min_size=1, max_size=40),
+    st.lists(st.floats(0.001, 0.06), min_size=1, max_size=40),
+    st.floats(-0.05, 0.05),
+    st.floats(0.0005, 0.04),
+)
+def test_pairing_is_mutual_nearest_neighbours_within_tolerance(dl, dr, offset, tol):
+    tl, tr = np.cumsum(dl), np.cumsum(dr) + offset
+    if len(np.unique(np.abs(tl[:, None] - tr[None, :]))) < tl.size * tr.size:
+        return  # ties make the nearest neighbour ambiguous
+    pairs = list(TimestampPairs(_ListStream(tl), _ListStream(tr), tol))
+    got = [(int(p.left.image[0, 0]), int(p.right.image[0, 0])) for p in pairs]
+    assert got == _mutual_nearest(tl, tr, tol)
+
+
+def test_open_stereo_picks_the_kind(tmp_path):
+    a, b = _video(tmp_path / "a.avi", 3, 30.0), _video(tmp_path / "b.avi", 3, 30.0)
+    assert isinstance(open_stereo(a, b), IndexPairs)
+    assert isinstance(open_stereo(str(a), str(b), tolerance_s=0.01), TimestampPairs)
+    _folder(tmp_path / "L", ["x.png"])
+    _folder(tmp_path / "R", ["x.png"])
+    assert len(list(open_stereo(tmp_path / "L", tmp_path / "R", rate_hz=10.0))) == 1
+    with pytest.raises(InvalidInputError, match="both be folders or both video files"):
+        open_stereo(tmp_path / "L", b)
+    with pytest.raises(InvalidInputError, match="must both be cameras"):
+        open_stereo(0, b)
+    with pytest.raises(InvalidInputError, match="recorded files only"):
+        open_stereo(0, 1, tolerance_s=0.01)
+    with pytest.raises(DataNotFoundError, match=r"nope\.avi not found"):
+        open_stereo(tmp_path / "nope.avi", b)

@@ -46,6 +46,7 @@ __all__ = [
     "TimestampPairs",
     "VideoFileStream",
     "open_image_folders",
+    "open_stereo",
     "open_videos",
 ]
 
@@ -571,3 +572,47 @@ def open_image_folders(
     fl = ImageFolderStream(left, rate_hz=rate_hz, timestamps=tl, grey=grey)
     fr = ImageFolderStream(right, rate_hz=rate_hz, timestamps=tr, grey=grey)
     return _pair(fl, fr, tolerance_s, f"image folders {left} and {right}")
+
+
+def _is_device(source: int | str | Path) -> bool:
+    return isinstance(source, int) or str(source).isdigit()
+
+
+def open_stereo(
+    left: int | str | Path,
+    right: int | str | Path,
+    *,
+    rate_hz: float | None = None,
+    timestamps: tuple[str | Path, str | Path] | None = None,
+    tolerance_s: float | None = None,
+    grey: bool = False,
+) -> FrameSource:
+    """A stereo source from two names, of one kind: device indices (``0``, ``"1"``), folders, or video files.
+
+    Devices become :class:`StereoCameras`; folders :func:`open_image_folders`; files :func:`open_videos`.
+    ``rate_hz``, ``timestamps`` and ``tolerance_s`` are passed on where they apply.
+
+    Raises
+    ------
+    InvalidInputError
+        If the two are of different kinds, or an option does not apply to their kind.
+    DataNotFoundError
+        If a file or folder does not exist.
+    """
+    if _is_device(left) and _is_device(right):
+        if timestamps is not None or tolerance_s is not None or rate_hz is not None:
+            raise InvalidInputError("cameras: rate_hz, timestamps and tolerance_s apply to recorded files only")
+        return StereoCameras(int(left), int(right), grey=grey)
+    if _is_device(left) or _is_device(right):
+        raise InvalidInputError(f"stereo source: {left} and {right} must both be cameras, folders or video files")
+    lp, rp = Path(left), Path(right)
+    for p in (lp, rp):
+        if not p.exists():
+            raise DataNotFoundError(f"stereo source {p} not found")
+    if lp.is_dir() and rp.is_dir():
+        return open_image_folders(lp, rp, rate_hz=rate_hz, timestamps=timestamps, tolerance_s=tolerance_s, grey=grey)
+    if lp.is_dir() or rp.is_dir():
+        raise InvalidInputError(f"stereo source: {left} and {right} must both be folders or both video files")
+    if timestamps is not None:
+        raise InvalidInputError("videos: timestamps files apply to image folders; give rate_hz for videos")
+    return open_videos(lp, rp, rate_hz=rate_hz, tolerance_s=tolerance_s, grey=grey)
