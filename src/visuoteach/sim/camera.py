@@ -1,0 +1,375 @@
+"""The simulated stereo camera: a :class:`~visuoteach.vision.frames.FrameSource` rendering the cell.
+
+Timing
+------
+Exposures happen on the cell's clock at ``rate_hz`` (at the first 1 ms tick at or after each nominal
+time); a frame is delivered ``latency_s`` after its capture, and :meth:`SimCamera.read` waits for it by
+advancing the cell. At an exposure only the scene state is recorded (a few hundred numbers); the render
+happens when the frame is read, so frames nobody reads cost nothing. A consumer that falls behind loses
+the oldest frames beyond ``buffer`` delivered ones, as with a V4L2 ring buffer.
+
+Image formation
+---------------
+MuJoCo renders a pinhole image offscreen on the CPU (EGL or OSMesa) without anti-aliasing or shadows.
+Optional motion blur averages ``blur_samples`` renders across the exposure; optional lens distortion
+renders a wider pinhole image with the same focal length and remaps it through OpenCV's distortion model,
+so :meth:`SimCamera.true_rig` (with those coefficients) is exactly the camera that took the picture.
+Sensor noise is Gaussian, seeded per frame index.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import cv2
+import mujoco
+import numpy as np
+from numpy.typing import NDArray
+
+from visuoteach.errors import InvalidInputError
+from visuoteach.geometry import se3
+from visuoteach.sim.cell import GROUP_BOARD, GROUP_SCENE, Cell
+from visuoteach.sim.markers import BoardSpec
+from visuoteach.vision.camera import CameraModel, StereoRig
+from visuoteach.vision.frames import Frame, StereoFrame
+
+__all__ = ["CalibrationViews", "CameraConfig", "SimCamera"]
+
+_CV_FROM_GL = np.diag([1.0, -1.0, -1.0, 1.0])  # OpenCV optical frame from MuJoCo's camera frame
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """How the simulated cameras behave (their geometry is the cell's :class:`~visuoteach.sim.layout.RigSpec`).
+
+    Attributes
+    ----------
+    rate_hz : float
+        Frame rate.
+    latency_s : float
+        Capture-to-delivery latency.
+    noise_std : float
+        Standard deviation of the sensor noise (grey levels); 0 for none.
+    blur_samples : int
+        Renders averaged over the exposure for motion blur; 1 for none.
+    exposure_s : float
+        Exposure time over which the blur samples spread (s).
+    dist : tuple of float or None
+        OpenCV distortion coefficients ``(k1, k2, p1, p2, k3)`` of both lenses; None for an ideal lens.
+    grey : bool
+        Deliver grey images instead of BGR.
+    seed : int
+        Seeds the noise.
+    buffer : int
+        Delivered frames kept for a slow reader.
+    """
+
+    rate_hz: float = 30.0
+    latency_s: float = 0.100
+    noise_std: float = 2.0
+    blur_samples: int = 1
+    exposure_s: float = 0.010
+    dist: tuple[float, ...] | None = None
+    grey: bool = False
+    seed: int = 0
+    buffer: int = 4
+
+    def __post_init__(self) -> None:
+        if self.rate_hz <= 0 or self.latency_s < 0 or self.noise_std < 0:
+            raise InvalidInputError("camera config: rate_hz must be > 0, latency_s and noise_std >= 0")
+        if self.blur_samples < 1 or self.exposure_s < 0 or self.buffer < 1:
+            raise InvalidInputError("camera config: blur_samples and buffer must be >= 1, exposure_s >= 0")
+
+
+@dataclass(frozen=True)
+class CalibrationViews:
+    """Rendered stereo pairs of a calibration board, and (for tests only) where the board was.
+
+    Attributes
+    ----------
+    board : BoardSpec
+    left, right : tuple of ndarray, shape (h, w, 3) uint8
+        BGR images (or grey, per the camera's config).
+    T_cam_board : ndarray, shape (n, 4, 4)
+        True pose of the board frame in the left camera frame, per pair.
+    """
+
+    board: BoardSpec
+    left: tuple[NDArray[np.uint8], ...]
+    right: tuple[NDArray[np.uint8], ...]
+    T_cam_board: NDArray[np.float64]
+
+
+@dataclass
+class _Pending:
+    index: int
+    t_capture: float
+    t_delivery: float
+    states: list[NDArray[np.float64]]
+
+
+class SimCamera:
+    """The cell's stereo rig as a frame source.
+
+    Parameters
+    ----------
+    cell : Cell
+    config : CameraConfig
+    streaming : bool
+        Start exposing at once (otherwise only :meth:`capture` and :meth:`calibration_views` render).
+    """
+
+    def __init__(self, cell: Cell, config: CameraConfig | None = None, streaming: bool = True):
+        self.cell, self.config = cell, config or CameraConfig()
+        rig = cell.spec.rig
+        self._size = rig.image_size
+        w, h = self._size
+        self._K = np.array([[rig.fx_px, 0.0, (w - 1) / 2.0], [0.0, rig.fx_px, (h - 1) / 2.0], [0.0, 0.0, 1.0]])
+        self._dist = np.zeros(5) if self.config.dist is None else np.asarray(self.config.dist, dtype=float)
+        m = cell.model
+        self._cam_ids = [m.camera("left").id, m.camera("right").id]
+        self._maps = None
+        rw, rh = w, h
+        if np.any(self._dist != 0):
+            rw, rh, self._maps = self._distortion_maps()
+        # The render's vertical field of view; the model's own stays as built (other cameras share it).
+        self._fovy = float(np.degrees(2.0 * np.arctan(rh / 2.0 / rig.fx_px)))
+        self._render_size = (rw, rh)
+        self._renderer = mujoco.Renderer(m, rh, rw)
+        for flag in ("mjRND_SHADOW", "mjRND_REFLECTION", "mjRND_SKYBOX", "mjRND_HAZE"):
+            self._renderer.scene.flags[getattr(mujoco.mjtRndFlag, flag)] = False
+        self._opt = mujoco.MjvOption()
+        self._opt.geomgroup[GROUP_BOARD] = 0
+        self._data = mujoco.MjData(m)
+        self._buf = np.empty((rh, rw, 3), np.uint8)
+        rng = np.random.default_rng([self.config.seed, 999])
+        ch = 1 if self.config.grey else 3
+        self._pad = 16
+        self._noise = [
+            np.round(rng.normal(0.0, self.config.noise_std, (h + self._pad, w + self._pad, ch)))
+            .astype(np.int16)
+            .squeeze()
+            for _ in range(4)
+        ]
+        self._period = 1.0 / self.config.rate_hz
+        self._k = int(np.ceil(cell.t / self._period - 1e-9))
+        self._sub = 0
+        self._acc: list[NDArray[np.float64]] = []
+        self._acc_t: list[float] = []
+        self._pending: deque[_Pending] = deque()
+        self._index = 0
+        self._streaming = False
+        if streaming:
+            self.start()
+
+    # -- FrameSource ------------------------------------------------------------------------------------
+    @property
+    def image_size(self) -> tuple[int, int]:
+        return self._size
+
+    def read(self) -> StereoFrame | None:
+        """The next stereo pair, advancing the cell to its delivery time if it has not arrived yet."""
+        if not self._streaming:
+            return None
+        while True:
+            now = self.cell.t
+            delivered = [p for p in self._pending if p.t_delivery <= now + 1e-9]
+            for _ in range(max(0, len(delivered) - self.config.buffer)):
+                self._pending.popleft()
+            if self._pending and self._pending[0].t_delivery <= now + 1e-9:
+                p = self._pending.popleft()
+                left, right = self._render_states(p.states, p.index)
+                return StereoFrame(
+                    Frame(left, p.t_capture, p.t_delivery), Frame(right, p.t_capture, p.t_delivery), p.index
+                )
+            if self._pending:
+                self.cell.advance_to(self._pending[0].t_delivery)
+            else:
+                self.cell.advance_to(max(self.next_due(), now) + self.config.latency_s)
+
+    def close(self) -> None:
+        """Stop exposing and free the renderer."""
+        self.stop()
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    # -- streaming (the cell calls these) -----------------------------------------------------------------
+    def start(self) -> None:
+        """Start exposing frames on the cell's clock."""
+        if not self._streaming:
+            self._k = int(np.ceil(self.cell.t / self._period - 1e-9))
+            self._sub = 0
+            self.cell.add_listener(self)
+            self._streaming = True
+
+    def stop(self) -> None:
+        """Stop exposing (frames already exposed can no longer be read)."""
+        if self._streaming:
+            self.cell.remove_listener(self)
+            self._streaming = False
+            self._pending.clear()
+
+    def _sample_times(self, k: int) -> NDArray[np.float64]:
+        n, e = self.config.blur_samples, self.config.exposure_s
+        t_end = k * self._period
+        if n == 1:
+            return np.array([t_end])
+        return t_end - e + (np.arange(n) + 0.5) * e / n
+
+    def next_due(self) -> float:
+        return float(self._sample_times(self._k)[self._sub])
+
+    def fire(self, t: float) -> None:
+        self._acc.append(self.cell.snapshot_state())
+        self._acc_t.append(t)
+        self._sub += 1
+        if self._sub == self.config.blur_samples:
+            t_cap = float(np.mean(self._acc_t))
+            self._pending.append(_Pending(self._index, t_cap, t_cap + self.config.latency_s, self._acc))
+            self._index += 1
+            self._k += 1
+            self._sub = 0
+            self._acc, self._acc_t = [], []
+
+    # -- rendering --------------------------------------------------------------------------------------
+    def _render_one(self, camera: int) -> NDArray[np.uint8]:
+        r, m = self._renderer, self.cell.model
+        saved = float(m.cam_fovy[camera])
+        m.cam_fovy[camera] = self._fovy
+        try:
+            r.update_scene(self._data, camera=camera, scene_option=self._opt)
+        finally:
+            m.cam_fovy[camera] = saved
+        return r.render(out=self._buf)
+
+    def _finish(self, rgb: NDArray[np.uint8], index: int, which: int) -> NDArray[np.uint8]:
+        if self._maps is not None:
+            rgb = cv2.remap(rgb, self._maps[0], self._maps[1], cv2.INTER_LINEAR)
+        img = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY if self.config.grey else cv2.COLOR_RGB2BGR)
+        if self.config.noise_std > 0:
+            rng = np.random.default_rng([self.config.seed, index, which])
+            bank, dy, dx = rng.integers(0, len(self._noise)), *rng.integers(0, self._pad, 2)
+            h, w = img.shape[:2]
+            noise = self._noise[bank][dy : dy + h, dx : dx + w]
+            img = np.clip(img + noise, 0, 255).astype(np.uint8)
+        return img
+
+    def _render_states(
+        self, states: list[NDArray[np.float64]], index: int
+    ) -> tuple[NDArray[np.uint8], NDArray[np.uint8]]:
+        out = []
+        for which, cam in enumerate(self._cam_ids):
+            if len(states) == 1:
+                self.cell.restore_into(states[0], self._data)
+                rgb = self._render_one(cam).copy()
+            else:
+                acc = np.zeros(self._buf.shape, np.float32)
+                for s in states:
+                    self.cell.restore_into(s, self._data)
+                    acc += self._render_one(cam)
+                rgb = np.round(acc / len(states)).astype(np.uint8)
+            out.append(self._finish(rgb, index, which))
+        return out[0], out[1]
+
+    def capture(self, index: int = 0) -> StereoFrame:
+        """Render the scene as it is now, with no latency (for snapshots, set-up and tests)."""
+        left, right = self._render_states([self.cell.snapshot_state()], index)
+        t = self.cell.t
+        return StereoFrame(Frame(left, t, t), Frame(right, t, t), index)
+
+    def render_view(self, camera: str, size: tuple[int, int] = (640, 480)) -> NDArray[np.uint8]:
+        """A noise-free BGR render of any camera of the model (e.g. ``"overview"``) as it is now."""
+        w, h = size
+        r = mujoco.Renderer(self.cell.model, h, w)
+        try:
+            for flag in ("mjRND_SHADOW", "mjRND_REFLECTION", "mjRND_SKYBOX", "mjRND_HAZE"):
+                r.scene.flags[getattr(mujoco.mjtRndFlag, flag)] = False
+            self.cell.restore_into(self.cell.snapshot_state(), self._data)
+            r.update_scene(self._data, camera=camera, scene_option=self._opt)
+            return cv2.cvtColor(r.render(), cv2.COLOR_RGB2BGR)
+        finally:
+            r.close()
+
+    def _distortion_maps(self) -> tuple[int, int, tuple]:
+        """Size of the wide pinhole render and the remap from it to the distorted image."""
+        w, h = self._size
+        fx = self._K[0, 0]
+        uu, vv = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+        px = np.stack([uu.ravel(), vv.ravel()], axis=1).reshape(-1, 1, 2)
+        xy = cv2.undistortPoints(px, self._K, self._dist).reshape(-1, 2)
+        if not np.isfinite(xy).all():
+            raise InvalidInputError("camera config: the distortion coefficients do not invert over the image")
+        ex = float(np.abs(xy[:, 0]).max()) * fx + 2.0
+        ey = float(np.abs(xy[:, 1]).max()) * fx + 2.0
+        rw, rh = 2 * int(np.ceil(ex)), 2 * int(np.ceil(ey))
+        if rw > 1600 or rh > 1200:
+            raise InvalidInputError(f"camera config: the distortion needs a {rw}x{rh} render (at most 1600x1200)")
+        mx = (xy[:, 0] * fx + (rw - 1) / 2.0).reshape(h, w).astype(np.float32)
+        my = (xy[:, 1] * fx + (rh - 1) / 2.0).reshape(h, w).astype(np.float32)
+        return rw, rh, cv2.convertMaps(mx, my, cv2.CV_16SC2)
+
+    # -- ground truth (tests and experiments only, never the pipeline) ------------------------------------
+    def T_world_camera(self, which: str = "left") -> NDArray[np.float64]:
+        """True pose of a camera's OpenCV optical frame in the world, shape (4, 4)."""
+        self.cell.pose("stereo_rig")  # brings the model up to date
+        d = self.cell.data
+        i = self.cell.model.camera(which).id
+        return se3.make(d.cam_xmat[i].reshape(3, 3), d.cam_xpos[i]) @ _CV_FROM_GL
+
+    def true_rig(self) -> StereoRig:
+        """The rig that takes the pictures, exactly (for tests and experiments, not for the pipeline)."""
+        left = CameraModel(self._K.copy(), self._dist.copy(), self._size)
+        right = CameraModel(self._K.copy(), self._dist.copy(), self._size)
+        T_right_left = se3.inv(self.T_world_camera("right")) @ self.T_world_camera("left")
+        return StereoRig(left, right, T_right_left, rms_px=0.0, meta={"source": "simulation ground truth"})
+
+    # -- calibration --------------------------------------------------------------------------------------
+    def calibration_views(self, n: int = 12, seed: int = 0, margin_px: float = 20.0) -> CalibrationViews:
+        """Show the cell's calibration board at ``n`` random poses in front of the rig and render each pair.
+
+        The scene's other objects are hidden while the board is shown (a calibration is done with the
+        workspace clear). Poses: 0.25-0.40 m from the left camera, tilted up to 30 degrees, every inner
+        corner at least ``margin_px`` inside both images.
+        """
+        board: BoardSpec = self.cell.spec.board
+        rig = self.true_rig()
+        rng = np.random.default_rng(seed)
+        w, h = self._size
+        obj = board.object_points()
+        T_world_cam = self.T_world_camera("left")
+        T_body_board = board.T_body_board()
+        lefts, rights, poses = [], [], []
+        self._opt.geomgroup[GROUP_SCENE] = 0
+        self._opt.geomgroup[GROUP_BOARD] = 1
+        try:
+            while len(poses) < n:
+                for _ in range(200):
+                    d = rng.uniform(0.25, 0.40)
+                    u, v = rng.uniform(0.3 * w, 0.7 * w), rng.uniform(0.3 * h, 0.7 * h)
+                    ray = np.linalg.solve(self._K, [u, v, 1.0])
+                    R = se3.from_rotvec(rng.uniform([-0.5, -0.5, -0.25], [0.5, 0.5, 0.25]))[:3, :3]
+                    centre_board = obj.mean(axis=0)
+                    t = d * ray / ray[2] - R @ centre_board
+                    T_cam_board = se3.make(R, t)
+                    pl, pr = rig.project(se3.transform_points(T_cam_board, obj))
+                    inside = all(
+                        (p[:, 0].min() > margin_px and p[:, 0].max() < w - margin_px)
+                        and (p[:, 1].min() > margin_px and p[:, 1].max() < h - margin_px)
+                        for p in (pl, pr)
+                    )
+                    if inside:
+                        break
+                else:
+                    raise InvalidInputError("calibration views: no board pose fits both images")
+                self.cell.set_pose("board", T_world_cam @ T_cam_board @ se3.inv(T_body_board))
+                pair = self.capture(index=10_000 + len(poses))
+                lefts.append(pair.left.image)
+                rights.append(pair.right.image)
+                poses.append(T_cam_board)
+        finally:
+            self._opt.geomgroup[GROUP_SCENE] = 1
+            self._opt.geomgroup[GROUP_BOARD] = 0
+            self.cell.set_pose("board", se3.make(t=[0.0, 0.0, -10.0]))
+        return CalibrationViews(board, tuple(lefts), tuple(rights), np.stack(poses))

@@ -1,0 +1,325 @@
+"""Serial-arm kinematics from Denavit-Hartenberg tables: the KUKA LBR iiwa 14 and LWR 4+, forward
+kinematics, the geometric Jacobian, damped-least-squares inverse kinematics, and seeded perturbations of
+a table (the "as-built" robot that differs from its datasheet).
+
+Convention: standard (distal) DH. Link ``i`` goes from frame ``i-1`` to frame ``i`` by
+``Rz(theta_i + q_i) Tz(d_i) Tx(a_i) Rx(alpha_i)``; joint ``i`` turns about ``z_{i-1}``. Frame 0 is the
+robot base, frame 7 the flange (``ee``). The tables are the ones published for both arms (KUKA's data
+sheets; e.g. Jubien et al. 2014 for the LWR 4+, the iiwa 14 R820 manual's dimensions): alternating
+``alpha = -+pi/2``, all ``a = 0``, the offsets along the chain in ``d``.
+
+The inverse kinematics is written here rather than taken from mink because the robot must solve it on
+its *own* (perturbed) DH model, which is not a MuJoCo model; it is a damped least-squares iteration
+(Wampler 1986 / Nakamura-Hanafusa 1986) with a null-space pull towards the seed, and it reports its
+residual so callers can reject an unreachable target instead of silently stopping short.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from visuoteach.errors import InvalidInputError
+from visuoteach.geometry import se3
+from visuoteach.geometry.registration import register_points
+
+__all__ = ["ARM_TYPES", "DHTable", "IKResult", "as_built", "dh_table", "registered_error_m", "solve_ik"]
+
+_HALF_PI = np.pi / 2.0
+_ALPHA_KUKA = np.array([-_HALF_PI, _HALF_PI, _HALF_PI, -_HALF_PI, -_HALF_PI, _HALF_PI, 0.0])
+
+
+@dataclass(frozen=True)
+class DHTable:
+    """A 7-joint arm's kinematics: standard DH parameters, joint limits and speed limits.
+
+    Attributes
+    ----------
+    name : str
+        Arm type (``"iiwa14"`` or ``"lwr4+"``).
+    d, a, alpha, theta : ndarray, shape (7,)
+        DH parameters (m, m, rad, rad); ``theta`` is the joint offset added to ``q``.
+    limits : ndarray, shape (7, 2)
+        Joint position limits (rad).
+    vmax : ndarray, shape (7,)
+        Joint speed limits (rad/s).
+    radius : ndarray, shape (7,)
+        Capsule radius of each link for drawing (m).
+    """
+
+    name: str
+    d: NDArray[np.float64]
+    a: NDArray[np.float64]
+    alpha: NDArray[np.float64]
+    theta: NDArray[np.float64]
+    limits: NDArray[np.float64]
+    vmax: NDArray[np.float64]
+    radius: NDArray[np.float64]
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.d)
+
+    def link_transform(self, i: int, q_i: float) -> NDArray[np.float64]:
+        """``T_{i-1}_{i}`` of link ``i`` (0-based) at joint position ``q_i``, shape (4, 4)."""
+        return _dh(self.theta[i] + q_i, self.d[i], self.a[i], self.alpha[i])
+
+    def fixed_transform(self, i: int) -> NDArray[np.float64]:
+        """The part of link ``i`` after the joint rotation: ``Rz(theta) Tz(d) Tx(a) Rx(alpha)``."""
+        return _dh(self.theta[i], self.d[i], self.a[i], self.alpha[i])
+
+    def frames(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Poses of frames 0..7 in the base frame for joint positions ``q``, shape (8, 4, 4)."""
+        q = np.asarray(q, dtype=float)
+        out = np.empty((self.n_joints + 1, 4, 4))
+        T = np.eye(4)
+        out[0] = T
+        for i in range(self.n_joints):
+            T = T @ _dh(self.theta[i] + q[i], self.d[i], self.a[i], self.alpha[i])
+            out[i + 1] = T
+        return out
+
+    def fk(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Flange pose ``T_base_ee`` for joint positions ``q`` (rad), shape (4, 4)."""
+        return self.frames(q)[-1]
+
+    def jacobian(self, q: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Flange pose and geometric Jacobian in the base frame ``[v; omega]``, shapes (4, 4), (6, 7)."""
+        F = self.frames(q)
+        z = F[:-1, :3, 2]
+        r = F[-1, :3, 3] - F[:-1, :3, 3]
+        J = np.empty((6, self.n_joints))
+        # z x r, written out (np.cross costs more than the rest of the step).
+        J[0] = z[:, 1] * r[:, 2] - z[:, 2] * r[:, 1]
+        J[1] = z[:, 2] * r[:, 0] - z[:, 0] * r[:, 2]
+        J[2] = z[:, 0] * r[:, 1] - z[:, 1] * r[:, 0]
+        J[3:] = z.T
+        return F[-1], J
+
+    def within_limits(self, q: NDArray[np.float64], margin_rad: float = 0.0) -> NDArray[np.bool_]:
+        """Whether each joint of ``q`` lies within its limits shrunk by ``margin_rad``, shape (7,)."""
+        return (q >= self.limits[:, 0] + margin_rad) & (q <= self.limits[:, 1] - margin_rad)
+
+    def perturbed(self, rng: np.random.Generator, length_m: float, angle_rad: float) -> DHTable:
+        """A copy with every ``d``, ``a`` offset by N(0, ``length_m``) and ``theta``, ``alpha`` by
+        N(0, ``angle_rad``): the as-built arm that its datasheet table describes only approximately."""
+        n = self.n_joints
+        return replace(
+            self,
+            d=self.d + rng.normal(0.0, length_m, n),
+            a=self.a + rng.normal(0.0, length_m, n),
+            theta=self.theta + rng.normal(0.0, angle_rad, n),
+            alpha=self.alpha + rng.normal(0.0, angle_rad, n),
+        )
+
+    def scaled_error(self, other: DHTable, s: float) -> DHTable:
+        """``self + s * (other - self)`` parameter by parameter (limits and drawing kept from ``self``)."""
+        return replace(
+            self,
+            d=self.d + s * (other.d - self.d),
+            a=self.a + s * (other.a - self.a),
+            theta=self.theta + s * (other.theta - self.theta),
+            alpha=self.alpha + s * (other.alpha - self.alpha),
+        )
+
+
+def _dh(theta: float, d: float, a: float, alpha: float) -> NDArray[np.float64]:
+    ct, st, ca, sa = np.cos(theta), np.sin(theta), np.cos(alpha), np.sin(alpha)
+    return np.array(
+        [
+            [ct, -st * ca, st * sa, a * ct],
+            [st, ct * ca, -ct * sa, a * st],
+            [0.0, sa, ca, d],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    )
+
+
+def _kuka(name: str, d: list[float], limits_deg: list[float], vmax_deg: list[float], r: list[float]) -> DHTable:
+    lim = np.radians(np.asarray(limits_deg, dtype=float))
+    return DHTable(
+        name=name,
+        d=np.asarray(d, dtype=float),
+        a=np.zeros(7),
+        alpha=_ALPHA_KUKA.copy(),
+        theta=np.zeros(7),
+        limits=np.stack([-lim, lim], axis=1),
+        vmax=np.radians(np.asarray(vmax_deg, dtype=float)),
+        radius=np.asarray(r, dtype=float),
+    )
+
+
+# KUKA LBR iiwa 14 R820: d1 = 360, d3 = 420, d5 = 400, d7 = 126 mm (flange); limits and speeds from the
+# data sheet. KUKA LWR 4+: d1 = 310.5, d3 = 400, d5 = 390, d7 = 78 mm.
+ARM_TYPES: dict[str, DHTable] = {
+    "iiwa14": _kuka(
+        "iiwa14",
+        [0.360, 0.0, 0.420, 0.0, 0.400, 0.0, 0.126],
+        [170, 120, 170, 120, 170, 120, 175],
+        [85, 85, 100, 75, 130, 135, 135],
+        [0.07, 0.065, 0.06, 0.055, 0.05, 0.045, 0.035],
+    ),
+    "lwr4+": _kuka(
+        "lwr4+",
+        [0.3105, 0.0, 0.400, 0.0, 0.390, 0.0, 0.078],
+        [170, 120, 170, 120, 170, 120, 170],
+        [110, 110, 128, 128, 204, 184, 184],
+        [0.065, 0.06, 0.055, 0.05, 0.045, 0.04, 0.03],
+    ),
+}
+
+
+def dh_table(kind: str) -> DHTable:
+    """The datasheet table of an arm type (``"iiwa14"`` or ``"lwr4+"``)."""
+    try:
+        return ARM_TYPES[kind]
+    except KeyError:
+        raise InvalidInputError(f"unknown arm type {kind!r}; known: {sorted(ARM_TYPES)}") from None
+
+
+@dataclass(frozen=True)
+class IKResult:
+    """Outcome of :func:`solve_ik`: joint positions and how far their flange pose is from the target."""
+
+    q: NDArray[np.float64]
+    position_error_m: float
+    rotation_error_rad: float
+    iterations: int
+
+    def ok(self, tol_m: float = 1e-4, tol_rad: float = 1e-3) -> bool:
+        return self.position_error_m <= tol_m and self.rotation_error_rad <= tol_rad
+
+
+def solve_ik(
+    table: DHTable,
+    T_base_ee: NDArray[np.float64],
+    q0: NDArray[np.float64],
+    *,
+    max_iter: int = 200,
+    damping: float = 1e-3,
+    nullspace_gain: float = 0.05,
+    tol_m: float = 1e-6,
+    tol_rad: float = 1e-5,
+) -> IKResult:
+    """Damped least-squares inverse kinematics on a DH table, from the seed ``q0``.
+
+    Each step solves ``(J J^T + lambda^2 I) y = e``, ``dq = J^T y`` for the pose error ``e`` (position,
+    rotation vector, base frame), plus a null-space pull of the redundant joint towards ``q0`` (so repeated
+    solves along a path stay on one elbow branch). Joint limits are not imposed here: callers check them
+    and report a violation instead of silently clamping.
+
+    Parameters
+    ----------
+    table : DHTable
+    T_base_ee : ndarray, shape (4, 4)
+        Target flange pose in the base frame.
+    q0 : ndarray, shape (7,)
+        Seed (rad), normally the current joint positions.
+
+    Returns
+    -------
+    IKResult
+        The best solution found and its residual (check :meth:`IKResult.ok`).
+    """
+    q = np.asarray(q0, dtype=float).copy()
+    q_seed = q.copy()
+    R_t, p_t = T_base_ee[:3, :3], T_base_ee[:3, 3]
+    lam2 = damping**2
+    best = (np.inf, q.copy(), np.inf, np.inf)
+    it = 0
+    for it in range(1, max_iter + 1):  # noqa: B007  (the count is reported)
+        T, J = table.jacobian(q)
+        e_p = p_t - T[:3, 3]
+        e_r = _rotvec(R_t @ T[:3, :3].T)
+        ep, er = float(np.linalg.norm(e_p)), float(np.linalg.norm(e_r))
+        score = ep + 0.1 * er
+        if score < best[0]:
+            best = (score, q.copy(), ep, er)
+        if ep < tol_m and er < tol_rad:
+            break
+        e = np.concatenate([np.clip(e_p, -0.1, 0.1), np.clip(e_r, -0.5, 0.5)])
+        JJt = J @ J.T
+        y = np.linalg.solve(JJt + lam2 * np.eye(6), e)
+        dq = J.T @ y
+        # Null-space projector of the (undamped) Jacobian: pull towards the seed without moving the flange.
+        N = np.eye(len(q)) - J.T @ np.linalg.solve(JJt + 1e-9 * np.eye(6), J)
+        dq += nullspace_gain * N @ (q_seed - q)
+        q = q + dq
+    _, q_best, ep, er = best
+    return IKResult(q_best, ep, er, it)
+
+
+def _rotvec(R: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Rotation vector of a rotation matrix (rad), shape (3,): the log map.
+
+    Closed form away from a half turn (50x faster than scipy in this inner loop); scipy near pi.
+    """
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    s = 0.5 * np.linalg.norm(w)
+    c = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
+    angle = np.arctan2(s, c)
+    if angle < 1e-9:
+        return 0.5 * w
+    if angle > np.pi - 1e-3:
+        return se3.to_vec(se3.make(R))[3:]
+    return (angle / (2.0 * s)) * w
+
+
+def registered_error_m(
+    model: DHTable,
+    truth: DHTable,
+    q: NDArray[np.float64],
+    T_ee_tool: NDArray[np.float64],
+    q_eval: NDArray[np.float64] | None = None,
+) -> float:
+    """RMS tool-point error (m) of a kinematic model against the truth after registration.
+
+    The model's base is registered rigidly to the truth's from the tool points at configurations ``q``
+    (shape (n, 7)), as registering the robot to the camera does; the error is then evaluated at
+    ``q_eval`` (the task's configurations; ``q`` itself when None). This is what an open-loop replay of a
+    camera-frame trajectory through ``q_eval`` errs by: what registration cannot remove.
+    """
+    p_model = np.stack([(model.fk(qi) @ T_ee_tool)[:3, 3] for qi in q])
+    p_true = np.stack([(truth.fk(qi) @ T_ee_tool)[:3, 3] for qi in q])
+    reg = register_points(p_model, p_true)
+    if q_eval is None:
+        return float(reg.rms)
+    e_model = np.stack([(model.fk(qi) @ T_ee_tool)[:3, 3] for qi in q_eval])
+    e_true = np.stack([(truth.fk(qi) @ T_ee_tool)[:3, 3] for qi in q_eval])
+    return float(np.sqrt(np.mean(np.sum((reg.apply(e_model) - e_true) ** 2, axis=1))))
+
+
+def as_built(
+    nominal: DHTable,
+    rng: np.random.Generator,
+    error_m: float,
+    q_ref: NDArray[np.float64],
+    T_ee_tool: NDArray[np.float64],
+    q_eval: NDArray[np.float64] | None = None,
+    angle_per_length_rad_m: float = 0.5,
+) -> DHTable:
+    """A seeded "as-built" table whose registered tool error against ``nominal`` is ``error_m``.
+
+    A random direction of DH perturbation is drawn (lengths and angles, angles ``angle_per_length_rad_m``
+    rad per metre of length perturbation, so 1 mm goes with 0.5 mrad), then scaled so that
+    :func:`registered_error_m` (registered over ``q_ref``, evaluated over ``q_eval``) equals ``error_m``
+    (secant iterations on the scale; the error is nearly linear in it).
+    """
+    if error_m <= 0:
+        return nominal
+    direction = nominal.perturbed(rng, 1e-3, 1e-3 * angle_per_length_rad_m)
+
+    def err(s: float) -> float:
+        return registered_error_m(nominal, nominal.scaled_error(direction, s), q_ref, T_ee_tool, q_eval)
+
+    s0, e0 = 0.0, 0.0
+    s1 = 1.0
+    e1 = err(s1)
+    for _ in range(8):
+        if abs(e1 - error_m) < 1e-3 * error_m or e1 == e0:
+            break
+        s0, e0, s1 = s1, e1, s1 + (error_m - e1) * (s1 - s0) / (e1 - e0)
+        e1 = err(s1)
+    return nominal.scaled_error(direction, s1)

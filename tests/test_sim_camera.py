@@ -1,0 +1,228 @@
+"""The simulated stereo camera: markers painted where the tool file says, the renderer agreeing with the
+camera model, frame timing and latency, noise, distortion, and calibration board views."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from visuoteach.geometry import se3
+from visuoteach.sim import CameraConfig, SimCamera, build_cell, sewing_cell
+from visuoteach.vision.frames import FrameSource
+
+# Where each tool is put, in the left camera frame, to show one face straight to the camera.
+# Both cameras see x from -0.055 to 0.155 m at 0.3 m (the right one sits 0.1 m to the right).
+PLACES = {"driver_a": [0.0, 0.0, 0.30], "driver_b": [0.10, 0.0, 0.30], "mandrel": [0.05, 0.03, 0.30]}
+
+
+@pytest.fixture(scope="module")
+def cell():
+    return build_cell(sewing_cell("demonstration"))
+
+
+@pytest.fixture(scope="module")
+def detector():
+    p = cv2.aruco.DetectorParameters()
+    p.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    p.minMarkerDistanceRate = 0.05
+    return cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50), p)
+
+
+def detect(detector, img):
+    corners, ids, _ = detector.detectMarkers(img)
+    if ids is None:
+        return {}
+    return {int(i): c.reshape(4, 2) for i, c in zip(np.ravel(ids), corners, strict=True)}
+
+
+def face_camera(cell, tool, k, where_cam, tilt_rad=0.15):
+    """Put ``tool`` so that its face ``k`` looks at the left camera (tilted a little), at ``where_cam``."""
+    body = cell.tools[tool]
+    T_cam_marker = se3.make(np.diag([1.0, -1.0, -1.0]), where_cam) @ se3.from_rotvec([tilt_rad, 0.0, 0.0])
+    T_cam_tool = T_cam_marker @ se3.inv(body.T_tool_marker()[k])
+    cell.set_pose(tool, cell.T_world_cam() @ T_cam_tool)
+
+
+def true_corners(cell, camera, tool, marker_id):
+    body = cell.tools[tool]
+    T_cam_tool = se3.inv(cell.T_world_cam()) @ cell.pose(tool)
+    P = se3.transform_points(T_cam_tool, body.corners_tool()[body.marker_index(marker_id)])
+    return camera.true_rig().project(P)
+
+
+@pytest.fixture(scope="module")
+def face_renders(cell, detector):
+    """Eight stereo renders; in render k every tool shows its face k (mod its number of faces)."""
+    cam = SimCamera(cell, CameraConfig(noise_std=2.0, seed=3), streaming=False)
+    out = []
+    for k in range(8):
+        expected = {}
+        for tool, where in PLACES.items():
+            n = cell.tools[tool].prism.faces
+            face_camera(cell, tool, k % n, where)
+            expected[tool] = int(cell.tools[tool].prism.ids[k % n])
+        pair = cam.capture(index=k)
+        truth = {t: true_corners(cell, cam, t, i) for t, i in expected.items()}
+        out.append((expected, detect(detector, pair.left.image), detect(detector, pair.right.image), truth))
+    cam.close()
+    return out
+
+
+def test_is_a_frame_source(cell):
+    cam = SimCamera(cell, streaming=False)
+    assert isinstance(cam, FrameSource)
+    assert cam.image_size == (640, 480)
+    cam.close()
+
+
+def test_every_face_of_every_prism_is_decoded_with_its_id(cell, face_renders):
+    seen = {t: set() for t in PLACES}
+    for expected, left, right, _ in face_renders:
+        for tool, marker_id in expected.items():
+            assert marker_id in left, f"{tool} marker {marker_id} not found in the left image"
+            assert marker_id in right, f"{tool} marker {marker_id} not found in the right image"
+            seen[tool].add(marker_id)
+    for tool in PLACES:
+        assert seen[tool] == set(cell.tools[tool].ids.tolist())
+
+
+def test_projected_marker_corners_land_within_a_pixel_of_the_detected_ones(face_renders):
+    errors = []
+    for expected, left, right, truth in face_renders:
+        for tool, marker_id in expected.items():
+            pl, pr = truth[tool]
+            errors.append(np.abs(left[marker_id] - pl).max())
+            errors.append(np.abs(right[marker_id] - pr).max())
+    # The detector itself errs by about half a pixel on 20-pixel markers with 2-pixel quiet zones (its
+    # corners sit inside the true ones); the chessboard test below shows the camera model to 0.3 px.
+    assert max(errors) < 1.0, f"max corner error {max(errors):.2f} px"
+    assert np.median(errors) < 0.7
+
+
+def test_true_rig(cell):
+    cam = SimCamera(cell, streaming=False)
+    rig = cam.true_rig()
+    assert rig.baseline_m == pytest.approx(0.10, abs=1e-9)
+    np.testing.assert_allclose(rig.T_right_left, se3.make(t=[-0.10, 0.0, 0.0]), atol=1e-9)
+    np.testing.assert_allclose(rig.left.K, [[620, 0, 319.5], [0, 620, 239.5], [0, 0, 1]])
+    np.testing.assert_allclose(cam.T_world_camera("left"), cell.T_world_cam(), atol=1e-9)
+    # Default view: about 0.3 m from the mandrel, looking down at it.
+    p = se3.transform_points(se3.inv(cell.T_world_cam()), cell.pose("mandrel")[:3, 3])
+    assert 0.25 < p[2] < 0.35
+    assert cell.T_world_cam()[2, 2] < -0.9
+    cam.close()
+
+
+def chessboard_error_px(views, rig, undistorted=False):
+    """Largest distance of the detected inner corners from the projected true ones, over the views."""
+    obj = views.board.object_points()
+    worst = 0.0
+    for left, right, T in zip(views.left, views.right, views.T_cam_board, strict=True):
+        pl, pr = rig.project(se3.transform_points(T, obj))
+        for img, truth, cam in ((left, pl, rig.left), (right, pr, rig.right)):
+            grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+            ok, found = cv2.findChessboardCorners(grey, views.board.inner_corners)
+            assert ok
+            found = cv2.cornerSubPix(
+                grey, found, (5, 5), (-1, -1), (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 0.01)
+            ).reshape(-1, 2)
+            if undistorted:
+                truth = cam.undistort_pixels(truth)
+            worst = max(worst, min(np.abs(found - truth).max(), np.abs(found[::-1] - truth).max()))
+    return worst
+
+
+def test_distorted_render_matches_the_distorted_camera_model(cell, detector):
+    dist = (-0.12, 0.08, 0.0005, -0.0004, 0.0)
+    cam = SimCamera(cell, CameraConfig(noise_std=0.0, dist=dist), streaming=False)
+    rig = cam.true_rig()
+    np.testing.assert_allclose(rig.left.dist, dist)
+    views = cam.calibration_views(n=2, seed=8)
+    assert chessboard_error_px(views, rig) < 0.3
+    assert chessboard_error_px(views, rig, undistorted=True) > 2.0  # the distortion is not negligible
+    # Markers out towards the image edges, where the distortion is large, still decode where they should.
+    edges = {"driver_a": [-0.11, 0.08, 0.3], "driver_b": [0.11, 0.05, 0.3], "mandrel": [-0.10, -0.08, 0.3]}
+    for tool, where in edges.items():
+        face_camera(cell, tool, 0, where)
+    found = detect(detector, cam.capture().left.image)
+    for tool in edges:
+        marker_id = int(cell.tools[tool].ids[0])
+        pl, _ = true_corners(cell, cam, tool, marker_id)
+        assert np.abs(found[marker_id] - pl).max() < 1.5
+    cam.close()
+
+
+def test_noise_is_seeded_and_of_the_configured_size(cell):
+    quiet = SimCamera(cell, CameraConfig(noise_std=0.0), streaming=False)
+    noisy = SimCamera(cell, CameraConfig(noise_std=3.0, seed=1), streaming=False)
+    again = SimCamera(cell, CameraConfig(noise_std=3.0, seed=1), streaming=False)
+    a, b, c = quiet.capture().left.image, noisy.capture().left.image, again.capture().left.image
+    np.testing.assert_array_equal(b, c)
+    diff = b.astype(float) - a
+    mid = (a > 10) & (a < 245)
+    assert diff[mid].std() == pytest.approx(3.0, rel=0.1)
+    for cam in (quiet, noisy, again):
+        cam.close()
+
+
+def test_frames_arrive_at_the_rate_with_the_latency_showing_the_past(cell, detector):
+    """A frame delivered at t shows the scene at t - latency: a moving marker is where it was then."""
+    # driver_a shows face 0 to the camera and slides along camera x at 0.2 m/s.
+    face_camera(cell, "driver_a", 0, PLACES["driver_a"])
+    T0 = cell.pose("driver_a")
+    x_world = cell.T_world_cam()[:3, 0]
+    t0 = cell.t
+    times = t0 + np.linspace(0.0, 1.0, 11)
+    track = np.stack([se3.make(T0[:3, :3], T0[:3, 3] + 0.2 * (t - t0) * x_world) for t in times])
+    cell.play("driver_a", times, track)
+    cam = SimCamera(cell, CameraConfig(rate_hz=30.0, latency_s=0.1, noise_std=0.0))
+    marker = int(cell.tools["driver_a"].ids[0])
+    frames = []
+    for _ in range(6):
+        f = cam.read()
+        assert f.left.t_delivery <= cell.t + 1e-9
+        frames.append(f)
+    cell.stop("driver_a")
+    idx = [f.index for f in frames]
+    assert idx == list(range(idx[0], idx[0] + 6))
+    caps = np.array([f.left.t_capture for f in frames])
+    np.testing.assert_allclose(np.diff(caps), 1 / 30, atol=1.01e-3)
+    for f in frames:
+        assert f.left.latency_s == pytest.approx(0.1, abs=1e-9)
+        assert f.right.t_capture == f.left.t_capture
+    # The last frame: the marker in the image is where the track had it at capture, not at delivery.
+    f = frames[-1]
+    T_cam_world = se3.inv(cell.T_world_cam())
+    body = cell.tools["driver_a"]
+    corners = body.corners_tool()[0]
+    rig = cam.true_rig()
+
+    def projected(t):
+        T = se3.make(T0[:3, :3], T0[:3, 3] + 0.2 * (t - t0) * x_world)
+        return rig.left.project(se3.transform_points(T_cam_world @ T, corners))
+
+    seen = detect(detector, f.left.image)[marker]
+    assert np.abs(seen - projected(f.left.t_capture)).max() < 1.0
+    assert np.abs(seen - projected(f.left.t_delivery)).max() > 20.0
+    cam.close()
+
+
+def test_a_slow_reader_loses_the_oldest_frames(cell):
+    cam = SimCamera(cell, CameraConfig(buffer=2, noise_std=0.0))
+    first = cam.read()
+    cell.advance_to(cell.t + 0.5)
+    nxt = cam.read()
+    assert nxt.index > first.index + 10
+    assert cell.t - nxt.left.t_delivery < 2 / 30 + 1e-9
+    cam.close()
+
+
+def test_calibration_views_show_the_board_where_the_truth_says(cell):
+    cam = SimCamera(cell, CameraConfig(noise_std=2.0), streaming=False)
+    views = cam.calibration_views(n=3, seed=4)
+    assert len(views.left) == len(views.right) == len(views.T_cam_board) == 3
+    assert chessboard_error_px(views, cam.true_rig()) < 0.3
+    # The scene is back as it was: the board is hidden again.
+    assert cell.pose("board")[2, 3] < -5
+    cam.close()
