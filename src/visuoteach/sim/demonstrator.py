@@ -1,0 +1,612 @@
+"""The simulated demonstrator: a person sewing on the mandrel with two hand-held needle drivers.
+
+It produces the ground truth a recording of a real demonstration would hold, and more: timestamped world
+poses of both drivers' tool frames, the needle and the mandrel at a fixed rate (1 kHz by default, so a
+renderer can sample any camera time with :meth:`SimulatedDemonstration.poses_at`), the jaw events, and the
+hidden truths (each cycle's grasps, target slot pair, primitive and step boundaries).
+
+The cycle (the paper's Table I)
+-------------------------------
+Per stitch, on the slot pair presented (geometry: :mod:`visuoteach.sim.stitch`):
+
+===========  ======  ====================  =====================================================
+primitive    steps   jaws (A, B), holder   motion
+===========  ======  ====================  =====================================================
+1            a, b    closed, open; A       (a) A brings the needle down to the entry slot; (b) A drives
+                                           it along its circle in through the entry slot, under the
+                                           wall and out of the exit slot, while B comes to a pre-grasp
+                                           pose and then slides onto the emerged part near the tip
+2            c       closed, closed; A     B has closed on the needle: both hold still
+3            d, e    open, closed; B       A opens and backs off; (d) B pulls the needle on along its
+                                           circle until the tail is out; (e) B lifts it to a handover
+                                           pose above the mandrel while A comes to re-grasp it
+4            f       closed, closed; B     A has closed near the tail: both hold still
+5            g       closed, open; A       B opens and retreats; A carries the needle back to the start
+                                           of the next stitch while the mandrel turns to present the
+                                           next pair; A dwells there
+===========  ======  ====================  =====================================================
+
+The events (B closes, A opens, A closes, B opens) mark primitives 2-5; primitive 5 and the next cycle's
+primitive 1 share their tool states, so the boundary between cycles is in the ground truth
+(``primitive_bounds``) and visible in the data only as A's dwell.
+
+The person
+----------
+- Free motions (approaches, carries, retreats) are minimum-jerk between end poses that vary per cycle
+  (``endpoint_m``, ``endpoint_rad``), with a smooth deviation that peaks mid-move (``via_m``, ``via_rad``;
+  bump ``16 tau^2 (1 - tau)^2``, zero with zero velocity at both ends): large variability while approaching.
+- Piercing (insert and pull-through) follows the needle's circle with a per-cycle error of the needle's
+  placement (``precise_m``, ``precise_rad``) and a tiny mid-move deviation: small variability in contact.
+- Physiological tremor: band-limited (8-12 Hz) noise, ``tremor_m`` RMS per axis, on the hand holding the
+  needle (applied about the needle's centre) and on a free hand; the hand is braced while the needle is in
+  the mandrel (``braced_factor``). A free hand's tremor ramps in after it lets go, so poses stay continuous.
+- Timing: every segment's duration is scaled by a log-normal factor (``timing_sigma``).
+- Grasps: A holds the needle at an arc angle and tilt about the wire that differ per cycle
+  (``grasp_angle_sigma_rad``, ``grasp_tilt_sigma_rad``); the grasp actually recorded is the relative pose
+  at the instant the jaw closes, including the hand's error there (``grasp_error_m``).
+
+The needle moves with the tool holding it (rigidly); while both jaws are closed the other tool follows the
+needle. Everything is drawn from one seeded generator: the same seed gives the same demonstration.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.signal import butter, sosfiltfilt
+from scipy.spatial.transform import Rotation
+
+from visuoteach.demo.events import JawState, ToolEvent
+from visuoteach.errors import InvalidInputError
+from visuoteach.geometry import se3
+from visuoteach.sim.sewing_check import StitchResult, check_stitches
+from visuoteach.sim.stitch import DEFAULT_TILT_RAD, StitchGeometry, solve_stitch_geometry
+from visuoteach.vision.sewing import MandrelDesign, NeedleSpec
+
+__all__ = [
+    "DRIVER_A",
+    "DRIVER_B",
+    "DemonstratorConfig",
+    "SimulatedDemonstration",
+    "demonstrate",
+    "presenting_mandrel_poses",
+]
+
+DRIVER_A, DRIVER_B = "driver_a", "driver_b"
+INITIAL_STATES: dict[str, JawState] = {DRIVER_A: "closed", DRIVER_B: "open"}
+
+
+@dataclass(frozen=True)
+class DemonstratorConfig:
+    """How the simulated person moves. Lengths in m, angles in rad, times in s.
+
+    Nominal segment durations are per cycle, before the log-normal timing factor.
+    """
+
+    rate_hz: float = 1000.0
+    tilt_rad: float = DEFAULT_TILT_RAD
+    via_m: float = 0.006
+    via_rad: float = float(np.radians(6.0))
+    endpoint_m: float = 0.004
+    endpoint_rad: float = float(np.radians(4.0))
+    precise_m: float = 0.00002
+    precise_rad: float = float(np.radians(0.2))
+    tremor_m: float = 0.00015
+    tremor_rad: float = float(np.radians(0.05))
+    tremor_band_hz: tuple[float, float] = (8.0, 12.0)
+    braced_factor: float = 0.1
+    timing_sigma: float = 0.12
+    grasp_angle_sigma_rad: float = 0.06
+    grasp_tilt_sigma_rad: float = float(np.radians(3.0))
+    grasp_error_m: float = 0.0001
+    approach_s: float = 2.0
+    insert_s: float = 1.6
+    b_final_s: float = 0.7
+    hold_s: float = 0.4
+    pull_s: float = 1.6
+    withdraw_s: float = 0.8
+    carry_s: float = 1.4
+    a_final_s: float = 0.7
+    return_s: float = 1.8
+    dwell_s: float = 0.4
+    start_offset_m: tuple[float, float, float] = (-0.006, 0.0, 0.022)
+    handover_offset_m: tuple[float, float, float] = (0.004, 0.0, 0.022)
+    b_rest_offset_m: tuple[float, float, float] = (0.020, 0.0, 0.025)
+    pregrasp_back_m: float = 0.008
+    pregrasp_up_m: float = 0.003
+
+    def __post_init__(self) -> None:
+        if self.rate_hz < 4 * self.tremor_band_hz[1]:
+            raise InvalidInputError(f"demonstrator: rate_hz {self.rate_hz} too low for the tremor band")
+        for name in ("approach_s", "insert_s", "b_final_s", "hold_s", "pull_s", "withdraw_s", "carry_s"):
+            if getattr(self, name) <= 0:
+                raise InvalidInputError(f"demonstrator: {name} must be positive")
+
+
+@dataclass(frozen=True)
+class SimulatedDemonstration:
+    """Ground truth of a simulated demonstration of ``n`` cycles, ``m`` samples.
+
+    Attributes
+    ----------
+    times : ndarray, shape (m,)
+        Sample times (s), from 0 at ``rate_hz``.
+    T_world_driver_a, T_world_driver_b, T_world_needle, T_world_mandrel : ndarray, shape (m, 4, 4)
+        Poses of the drivers' tool frames, the needle frame and the mandrel frame in the world.
+    events : tuple of ToolEvent
+        Jaw events of both drivers (tools ``"driver_a"``, ``"driver_b"``), in time order. Before the first:
+        A closed holding the needle, B open (:attr:`initial_states`, :attr:`initial_holder`).
+    pairs : ndarray, shape (n,)
+        Target slot pair of each cycle (index into ``design.pairs``).
+    T_tool_needle_a : ndarray, shape (n, 4, 4)
+        A's grasp during primitives 1-2 of each cycle.
+    T_tool_needle_b : ndarray, shape (n, 4, 4)
+        B's grasp during primitives 2-4.
+    T_tool_needle_a_regrasp : ndarray, shape (n, 4, 4)
+        A's grasp from its re-grasp (primitive 4) on: the next cycle's ``T_tool_needle_a``.
+    primitive_bounds : ndarray, shape (n, 6)
+        Start times of primitives 1-5 of each cycle and the cycle's end (s).
+    step_bounds : ndarray, shape (n, 8)
+        Start times of steps a-g and the cycle's end (s).
+    insert_bounds, pull_bounds : ndarray, shape (n, 2)
+        Start and end of the needle's drive by A (insert) and by B (pull-through) (s).
+    geometry : StitchGeometry
+    design : MandrelDesign
+    """
+
+    times: NDArray[np.float64]
+    T_world_driver_a: NDArray[np.float64]
+    T_world_driver_b: NDArray[np.float64]
+    T_world_needle: NDArray[np.float64]
+    T_world_mandrel: NDArray[np.float64]
+    events: tuple[ToolEvent, ...]
+    pairs: NDArray[np.int64]
+    T_tool_needle_a: NDArray[np.float64]
+    T_tool_needle_b: NDArray[np.float64]
+    T_tool_needle_a_regrasp: NDArray[np.float64]
+    primitive_bounds: NDArray[np.float64]
+    step_bounds: NDArray[np.float64]
+    insert_bounds: NDArray[np.float64]
+    pull_bounds: NDArray[np.float64]
+    geometry: StitchGeometry
+    design: MandrelDesign
+    initial_states: dict[str, JawState] = field(default_factory=lambda: dict(INITIAL_STATES))
+    initial_holder: str = DRIVER_A
+
+    @property
+    def n_cycles(self) -> int:
+        return len(self.pairs)
+
+    @property
+    def tool_poses(self) -> dict[str, NDArray[np.float64]]:
+        """World poses of the two drivers' tool frames, by tool name."""
+        return {DRIVER_A: self.T_world_driver_a, DRIVER_B: self.T_world_driver_b}
+
+    def bodies(self) -> dict[str, NDArray[np.float64]]:
+        """World poses of every body: ``driver_a``, ``driver_b``, ``needle``, ``mandrel``."""
+        return {**self.tool_poses, "needle": self.T_world_needle, "mandrel": self.T_world_mandrel}
+
+    def poses_at(self, t: ArrayLike) -> dict[str, NDArray[np.float64]]:
+        """Every body's world pose at times ``t`` (s), interpolated between neighbouring samples.
+
+        Returns a dict of arrays of shape (k, 4, 4) for ``k`` query times (held at the ends).
+        """
+        q = np.atleast_1d(np.asarray(t, dtype=float))
+        i = np.clip(np.searchsorted(self.times, q) - 1, 0, len(self.times) - 2)
+        out = {}
+        for name, T in self.bodies().items():
+            out[name] = np.stack(
+                [se3.resample(self.times[j : j + 2], T[j : j + 2], [tq])[0] for j, tq in zip(i, q, strict=True)]
+            )
+        return out
+
+    def cycle_window(self, i: int) -> tuple[float, float]:
+        """Start and end time of cycle ``i`` (s)."""
+        return float(self.primitive_bounds[i, 0]), float(self.primitive_bounds[i, 5])
+
+    def check(self, needle: NeedleSpec, **kwargs) -> tuple[StitchResult, ...]:
+        """The sewing check of every cycle's stitch (:func:`visuoteach.sim.sewing_check.check_stitches`)."""
+        windows = [self.cycle_window(i) for i in range(self.n_cycles)]
+        # The last cycle's window must include its final sample.
+        windows[-1] = (windows[-1][0], np.inf)
+        return check_stitches(
+            self.times,
+            self.T_world_needle,
+            self.T_world_mandrel,
+            self.pairs,
+            windows,
+            self.design,
+            needle,
+            tool_poses=self.tool_poses,
+            events=self.events,
+            initial_states=self.initial_states,
+            initial_holder=self.initial_holder,
+            **kwargs,
+        )
+
+
+def presenting_mandrel_poses(
+    design: MandrelDesign, T_world_stitch: NDArray[np.float64], pairs: ArrayLike
+) -> NDArray[np.float64]:
+    """Mandrel poses that bring each pair's stitch frame to the same world pose (arm C's job).
+
+    Returns ``T_world_mandrel[i] = T_world_stitch @ inv(T_mandrel_stitch(pairs[i]))``, shape (n, 4, 4).
+    """
+    return np.stack([T_world_stitch @ se3.inv(design.T_mandrel_stitch(int(k))) for k in np.atleast_1d(pairs)])
+
+
+# --------------------------------------------------------------------------------------------------------
+
+
+def _minjerk(tau: NDArray[np.float64]) -> NDArray[np.float64]:
+    tau = np.clip(tau, 0.0, 1.0)
+    return tau**3 * (10.0 - 15.0 * tau + 6.0 * tau**2)
+
+
+def _bump(tau: NDArray[np.float64]) -> NDArray[np.float64]:
+    tau = np.clip(tau, 0.0, 1.0)
+    return 16.0 * tau**2 * (1.0 - tau) ** 2
+
+
+def _perturb(T: NDArray[np.float64], dv: NDArray[np.float64], dw: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Poses moved by world translations ``dv`` (..., 3) and rotated by world rotvecs ``dw`` about their origins."""
+    out = T.copy()
+    dR = Rotation.from_rotvec(np.reshape(dw, (-1, 3))).as_matrix().reshape(*np.shape(dw)[:-1], 3, 3)
+    out[..., :3, :3] = dR @ T[..., :3, :3]
+    out[..., :3, 3] = T[..., :3, 3] + dv
+    return out
+
+
+class _Person:
+    """Draws the person's random choices; one generator, used in a fixed order."""
+
+    def __init__(self, cfg: DemonstratorConfig, rng: np.random.Generator):
+        self.cfg, self.rng = cfg, rng
+
+    def duration(self, nominal: float) -> float:
+        return float(nominal * np.exp(self.cfg.timing_sigma * self.rng.standard_normal()))
+
+    def vec(self, sigma_m: float, sigma_rad: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        return sigma_m * self.rng.standard_normal(3), sigma_rad * self.rng.standard_normal(3)
+
+    def noisy(self, T: NDArray[np.float64], sigma_m: float, sigma_rad: float) -> NDArray[np.float64]:
+        dv, dw = self.vec(sigma_m, sigma_rad)
+        return _perturb(T, dv, dw)
+
+    def grasp(self, needle: NeedleSpec) -> NDArray[np.float64]:
+        """An intended A grasp: arc angle and tilt about the wire (tool y) drawn around the nominal."""
+        th = needle.grasp_angle_rad + self.cfg.grasp_angle_sigma_rad * self.rng.standard_normal()
+        tilt = self.cfg.grasp_tilt_sigma_rad * self.rng.standard_normal()
+        return se3.from_rotvec([0.0, tilt, 0.0]) @ needle.T_tool_needle(th)
+
+
+class _Track:
+    """A pose series on the global time grid, filled segment by segment."""
+
+    def __init__(self, times: NDArray[np.float64]):
+        self.times = times
+        self.T = np.full((len(times), 4, 4), np.nan)
+
+    def idx(self, t0: float, t1: float) -> NDArray[np.int64]:
+        return np.flatnonzero((self.times >= t0) & (self.times < t1))
+
+    def hold(self, t0: float, t1: float, T: NDArray[np.float64]) -> None:
+        self.T[self.idx(t0, t1)] = T
+
+    def move(self, t0, t1, T0, T1, dev=None) -> None:
+        i = self.idx(t0, t1)
+        tau = (self.times[i] - t0) / (t1 - t0)
+        T = se3.interpolate(T0, T1, _minjerk(tau))
+        if dev is None:
+            self.T[i] = T
+            return
+        b = _bump(tau)[:, None]
+        self.T[i] = _perturb(T, b * dev[0], b * dev[1])
+
+    def arc(self, t0, t1, T_world_stitch, geo: StitchGeometry, phi0: float, phi1: float, dev) -> None:
+        """The needle turning on its circle from drive angle ``phi0`` to ``phi1`` (minimum jerk)."""
+        i = self.idx(t0, t1)
+        tau = (self.times[i] - t0) / (t1 - t0)
+        T = T_world_stitch @ geo.T_stitch_needle(phi0 + (phi1 - phi0) * _minjerk(tau))
+        b = _bump(tau)[:, None]
+        self.T[i] = _perturb(T, b * dev[0], b * dev[1])
+
+
+def _band_noise(rng, n, rate_hz, band_hz, channels):
+    sos = butter(2, band_hz, btype="bandpass", fs=rate_hz, output="sos")
+    x = sosfiltfilt(sos, rng.standard_normal((n + 2000, channels)), axis=0)[1000:-1000]
+    return x / np.sqrt(np.mean(x**2, axis=0))
+
+
+def _ramp(times, t_on, t_off, ramp_s):
+    """1 inside [t_on, t_off], raised-cosine ramps of ``ramp_s`` outside it, 0 beyond."""
+    up = np.clip((times - (t_on - ramp_s)) / ramp_s, 0.0, 1.0)
+    down = np.clip(((t_off + ramp_s) - times) / ramp_s, 0.0, 1.0)
+    return 0.5 - 0.5 * np.cos(np.pi * np.minimum(up, down))
+
+
+def demonstrate(
+    design: MandrelDesign,
+    needle: NeedleSpec,
+    n_cycles: int,
+    T_world_mandrel: ArrayLike,
+    seed: int | np.random.Generator = 0,
+    pairs: ArrayLike | None = None,
+    config: DemonstratorConfig | None = None,
+) -> SimulatedDemonstration:
+    """Simulate a person sewing ``n_cycles`` stitches (see the module docstring).
+
+    Parameters
+    ----------
+    design, needle
+        The sewing objects (:func:`visuoteach.vision.sewing.load_sewing_objects`).
+    n_cycles : int
+        Number of stitches.
+    T_world_mandrel : ndarray, shape (4, 4) or (n_cycles, 4, 4)
+        The mandrel's pose, fixed or per stitch (it turns between stitches during primitive 5); see
+        :func:`presenting_mandrel_poses`.
+    seed : int or numpy.random.Generator
+    pairs : sequence of int, optional
+        Slot pair of each stitch (default ``0, 1, ..., n_cycles - 1``).
+    config : DemonstratorConfig, optional
+
+    Returns
+    -------
+    SimulatedDemonstration
+    """
+    cfg = config or DemonstratorConfig()
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    if n_cycles < 1:
+        raise InvalidInputError(f"demonstrate: n_cycles must be >= 1, got {n_cycles}")
+    pairs_arr = np.arange(n_cycles) if pairs is None else np.asarray(pairs, dtype=np.int64)
+    if pairs_arr.shape != (n_cycles,) or pairs_arr.min() < 0 or pairs_arr.max() >= len(design.pairs):
+        raise InvalidInputError(f"demonstrate: pairs must be {n_cycles} indices into the {len(design.pairs)} pairs")
+    M = se3.as_pose(np.asarray(T_world_mandrel, dtype=float), "T_world_mandrel")
+    M = np.broadcast_to(M, (n_cycles, 4, 4)).copy() if M.ndim == 2 else M
+    if M.shape != (n_cycles, 4, 4):
+        raise InvalidInputError(f"demonstrate: T_world_mandrel must be (4, 4) or ({n_cycles}, 4, 4), got {M.shape}")
+    geo = solve_stitch_geometry(design, needle, cfg.tilt_rad)
+    person = _Person(cfg, rng)
+
+    # The schedule: every duration drawn first, so the time grid is known.
+    keys = ("approach", "insert", "b_pause", "b_final", "c", "pull", "withdraw", "carry", "a_final", "f", "ret")
+    nominal = dict(
+        approach=cfg.approach_s,
+        insert=cfg.insert_s,
+        b_pause=0.15,
+        b_final=cfg.b_final_s,
+        c=cfg.hold_s,
+        pull=cfg.pull_s,
+        withdraw=cfg.withdraw_s,
+        carry=cfg.carry_s,
+        a_final=cfg.a_final_s,
+        f=cfg.hold_s,
+        ret=cfg.return_s,
+    )
+    dur = [{k: person.duration(nominal[k]) for k in keys} for _ in range(n_cycles)]
+    for d in dur:
+        d["withdraw"] = min(d["withdraw"], d["pull"])
+    steps = np.zeros((n_cycles, 8))
+    t = 0.0
+    for i, d in enumerate(dur):
+        a = t
+        b = a + d["approach"]
+        c = b + d["insert"] + d["b_pause"] + d["b_final"]
+        dd = c + d["c"]
+        e = dd + d["pull"]
+        f = e + d["carry"] + d["a_final"]
+        g = f + d["f"]
+        end = g + d["ret"] + cfg.dwell_s
+        steps[i] = [a, b, c, dd, e, f, g, end]
+        t = end
+    dt = 1.0 / cfg.rate_hz
+    times = np.arange(int(np.floor(t / dt)) + 1) * dt
+    n = len(times)
+
+    # Tremor: one band-limited source for the hand holding the needle, one per free hand.
+    band = cfg.tremor_band_hz
+    trem_needle = _band_noise(rng, n, cfg.rate_hz, band, 6)
+    trem_free = {k: _band_noise(rng, n, cfg.rate_hz, band, 6) for k in (DRIVER_A, DRIVER_B)}
+    braced = np.ones(n)
+    for i in range(n_cycles):
+        braced -= (1.0 - cfg.braced_factor) * _ramp(times, steps[i, 1], steps[i, 3] + dur[i]["pull"], 0.3)
+    env_needle = np.clip(braced, cfg.braced_factor, 1.0)
+
+    W_stitch = np.stack([M[i] @ design.T_mandrel_stitch(int(k)) for i, k in enumerate(pairs_arr)])
+    R_ws = W_stitch[:, :3, :3]
+
+    def in_stitch(i: int, offset_m) -> NDArray[np.float64]:
+        return se3.make(None, R_ws[i] @ np.asarray(offset_m))  # a world translation along stitch axes
+
+    N_phi0 = geo.T_stitch_needle(geo.phi_start)
+    G_nom_b = needle.T_tool_needle(np.pi - needle.grasp_angle_rad)
+
+    needle_nom = _Track(times)
+    mandrel = _Track(times)
+    free = {DRIVER_A: _Track(times), DRIVER_B: _Track(times)}
+    # Which tool the needle's motion is programmed for, and the coupling phases, by time interval.
+    G_a = np.zeros((n_cycles, 4, 4))
+    G_a_re = np.zeros((n_cycles, 4, 4))
+    G_b = np.zeros((n_cycles, 4, 4))
+    insert_bounds = np.zeros((n_cycles, 2))
+    pull_bounds = np.zeros((n_cycles, 2))
+    events: list[ToolEvent] = []
+
+    def actual_needle(idx: NDArray[np.int64]) -> NDArray[np.float64]:
+        amp = env_needle[idx, None]
+        return _perturb(
+            needle_nom.T[idx], amp * cfg.tremor_m * trem_needle[idx, :3], amp * cfg.tremor_rad * trem_needle[idx, 3:]
+        )
+
+    def actual_free(tool: str, idx: NDArray[np.int64], env: NDArray[np.float64]) -> NDArray[np.float64]:
+        amp = env[:, None]
+        z = trem_free[tool]
+        return _perturb(free[tool].T[idx], amp * cfg.tremor_m * z[idx, :3], amp * cfg.tremor_rad * z[idx, 3:])
+
+    def at(track_T: NDArray[np.float64], tq: float) -> NDArray[np.float64]:
+        j = min(int(np.searchsorted(times, tq)), n - 1)
+        return track_T[j]
+
+    G_a_cur = person.grasp(needle)
+    N_start = person.noisy(W_stitch[0] @ se3.make(None, cfg.start_offset_m) @ N_phi0, cfg.endpoint_m, cfg.endpoint_rad)
+    B_rest = person.noisy(
+        W_stitch[0] @ se3.make(None, cfg.b_rest_offset_m) @ geo.T_stitch_needle(geo.phi_release) @ se3.inv(G_nom_b),
+        cfg.endpoint_m,
+        cfg.endpoint_rad,
+    )
+    t_b_free = -np.inf  # when B last let go (its tremor ramps in from there)
+    T_A = np.zeros((n, 4, 4))
+    T_B = np.zeros((n, 4, 4))
+    T_N = np.zeros((n, 4, 4))
+    for i in range(n_cycles):
+        a, b, c, d_, e, f, g, end = steps[i]
+        du = dur[i]
+        nxt = min(i + 1, n_cycles - 1)
+        # The needle's placement in this stitch: a small per-cycle error of the whole circle.
+        P = person.noisy(np.eye(4), cfg.precise_m, cfg.precise_rad)
+        arc = W_stitch[i] @ P
+
+        N_ins = arc @ geo.T_stitch_needle(geo.phi_start)
+        N_rel = arc @ geo.T_stitch_needle(geo.phi_release)
+        N_pulled = arc @ geo.T_stitch_needle(geo.phi_pulled)
+        mandrel.hold(a, g, M[i])
+        # (a) A approaches.
+        needle_nom.move(a, b, N_start, N_ins, person.vec(cfg.via_m, cfg.via_rad))
+        # (b) A inserts; B approaches a pre-grasp pose, then slides on near the tip.
+        t_ins = b + du["insert"]
+        insert_bounds[i] = b, t_ins
+        needle_nom.arc(b, t_ins, arc, geo, geo.phi_start, geo.phi_release, person.vec(cfg.precise_m, 0.0))
+        needle_nom.hold(t_ins, d_, N_rel)
+        B_grasp = N_rel @ se3.inv(G_nom_b)
+        B_grasp = _perturb(B_grasp, B_grasp[:3, :3] @ (cfg.grasp_error_m * rng.standard_normal(3)), np.zeros(3))
+        B_pre = in_stitch(i, [0.0, 0.0, cfg.pregrasp_up_m]) @ B_grasp @ se3.make(None, [0, 0, -cfg.pregrasp_back_m])
+        free[DRIVER_B].hold(a, b, B_rest)
+        free[DRIVER_B].move(b, t_ins, B_rest, B_pre, person.vec(cfg.via_m, cfg.via_rad))
+        t_bf = t_ins + du["b_pause"]
+        free[DRIVER_B].hold(t_ins, t_bf, B_pre)
+        free[DRIVER_B].move(t_bf, c, B_pre, B_grasp, person.vec(0.1 * cfg.via_m, 0.1 * cfg.via_rad))
+        free[DRIVER_B].hold(c, d_, B_grasp)  # (the sample closing on the grasp may fall just after c)
+        # (d) B pulls the needle through; A backs off along its shaft and up.
+        t_pull = d_ + du["pull"]
+        pull_bounds[i] = d_, t_pull
+        needle_nom.arc(d_, t_pull, arc, geo, geo.phi_release, geo.phi_pulled, person.vec(cfg.precise_m, 0.0))
+        # (e) B lifts the needle to the handover pose; A comes to re-grasp near the tail.
+        N_hand = person.noisy(
+            W_stitch[i] @ se3.make(None, cfg.handover_offset_m) @ N_phi0, cfg.endpoint_m, cfg.endpoint_rad
+        )
+        t_carry = e + du["carry"]
+        needle_nom.move(e, t_carry, N_pulled, N_hand, person.vec(cfg.via_m, cfg.via_rad))
+        needle_nom.hold(t_carry, g, N_hand)
+        G_a_next = person.grasp(needle)
+        A_grasp = N_hand @ se3.inv(G_a_next)
+        A_grasp = _perturb(A_grasp, A_grasp[:3, :3] @ (cfg.grasp_error_m * rng.standard_normal(3)), np.zeros(3))
+        A_pre = in_stitch(i, [0.0, 0.0, cfg.pregrasp_up_m]) @ A_grasp @ se3.make(None, [0, 0, -cfg.pregrasp_back_m])
+        # (g) A carries the needle to the next start while the mandrel turns; B retreats.
+        N_start_next = person.noisy(
+            W_stitch[nxt] @ se3.make(None, cfg.start_offset_m) @ N_phi0, cfg.endpoint_m, cfg.endpoint_rad
+        )
+        t_ret = g + du["ret"]
+        needle_nom.move(g, t_ret, N_hand, N_start_next, person.vec(cfg.via_m, cfg.via_rad))
+        needle_nom.hold(t_ret, end if i < n_cycles - 1 else np.inf, N_start_next)
+        mandrel.move(g, t_ret, M[i], M[nxt])
+        mandrel.hold(t_ret, end if i < n_cycles - 1 else np.inf, M[nxt])
+        B_rest_next = person.noisy(
+            W_stitch[nxt]
+            @ se3.make(None, cfg.b_rest_offset_m)
+            @ geo.T_stitch_needle(geo.phi_release)
+            @ se3.inv(G_nom_b),
+            cfg.endpoint_m,
+            cfg.endpoint_rad,
+        )
+
+        # Now the actual poses, in time order, with tremor and the couplings.
+        idx = needle_nom.idx(a, c)
+        T_N[idx] = actual_needle(idx)
+        T_A[idx] = T_N[idx] @ se3.inv(G_a_cur)
+        ib = needle_nom.idx(a, c)
+        T_B[ib] = actual_free(DRIVER_B, ib, _ramp_in(times[ib], t_b_free))
+        # (c) B closes: its grasp is the relative pose at that instant.
+        jc = min(int(np.searchsorted(times, c)), n - 1)
+        T_N[jc] = actual_needle(np.array([jc]))[0]
+        T_B_close = actual_free(DRIVER_B, np.array([jc]), _ramp_in(times[[jc]], t_b_free))
+        G_b[i] = se3.inv(T_B_close[0]) @ T_N[jc]
+        G_a[i] = G_a_cur
+        events.append(ToolEvent(float(times[jc]), DRIVER_B, "closed"))
+        idx = needle_nom.idx(times[jc], d_)
+        T_N[idx] = actual_needle(idx)
+        T_A[idx] = T_N[idx] @ se3.inv(G_a_cur)
+        T_B[idx] = T_N[idx] @ se3.inv(G_b[i])
+        # (d, e) A opens: B holds; A is free from its pose at the release.
+        jd = min(int(np.searchsorted(times, d_)), n - 1)
+        events.append(ToolEvent(float(times[jd]), DRIVER_A, "open"))
+        A_rel = T_N[jd - 1] @ se3.inv(G_a_cur)
+        A_back = in_stitch(i, [0.0, 0.0, 0.010]) @ A_rel @ se3.make(None, [0, 0, -cfg.pregrasp_back_m])
+        t_wd = d_ + du["withdraw"]
+        free[DRIVER_A].move(d_, t_wd, A_rel, A_back, person.vec(0.2 * cfg.via_m, 0.2 * cfg.via_rad))
+        free[DRIVER_A].move(t_wd, t_carry, A_back, A_pre, person.vec(cfg.via_m, cfg.via_rad))
+        t_af = t_carry + 0.15 * du["a_final"]
+        free[DRIVER_A].hold(t_carry, t_af, A_pre)
+        free[DRIVER_A].move(t_af, f, A_pre, A_grasp, person.vec(0.1 * cfg.via_m, 0.1 * cfg.via_rad))
+        free[DRIVER_A].hold(f, g, A_grasp)
+        idx = needle_nom.idx(times[jd], f)
+        T_N[idx] = actual_needle(idx)
+        T_B[idx] = T_N[idx] @ se3.inv(G_b[i])
+        T_A[idx] = actual_free(DRIVER_A, idx, _ramp_in(times[idx], times[jd]))
+        # (f) A closes.
+        jf = min(int(np.searchsorted(times, f)), n - 1)
+        T_N[jf] = actual_needle(np.array([jf]))[0]
+        T_A_close = actual_free(DRIVER_A, np.array([jf]), _ramp_in(times[[jf]], times[jd]))
+        G_a_re[i] = se3.inv(T_A_close[0]) @ T_N[jf]
+        events.append(ToolEvent(float(times[jf]), DRIVER_A, "closed"))
+        idx = needle_nom.idx(times[jf], g)
+        T_N[idx] = actual_needle(idx)
+        T_B[idx] = T_N[idx] @ se3.inv(G_b[i])
+        T_A[idx] = T_N[idx] @ se3.inv(G_a_re[i])
+        # (g) B opens and retreats.
+        jg = min(int(np.searchsorted(times, g)), n - 1)
+        events.append(ToolEvent(float(times[jg]), DRIVER_B, "open"))
+        B_open = T_N[jg - 1] @ se3.inv(G_b[i])
+        t_br = g + 0.8 * du["ret"]
+        free[DRIVER_B].move(g, t_br, B_open, B_rest_next, person.vec(cfg.via_m, cfg.via_rad))
+        free[DRIVER_B].hold(t_br, np.inf, B_rest_next)
+        G_a_cur = G_a_re[i]
+        t_stop = end if i < n_cycles - 1 else np.inf
+        idx = needle_nom.idx(times[jg], t_stop)
+        T_N[idx] = actual_needle(idx)
+        T_A[idx] = T_N[idx] @ se3.inv(G_a_cur)
+        t_b_free = float(times[jg])
+        T_B[idx] = actual_free(DRIVER_B, idx, _ramp_in(times[idx], t_b_free))
+        N_start, B_rest = N_start_next, B_rest_next
+    T_world_mandrel_t = mandrel.T
+    primitive_bounds = steps[:, [0, 2, 3, 5, 6, 7]]
+    # The event-aligned boundaries (events sit on the sample grid).
+    ev_t = np.array([ev.t for ev in events]).reshape(n_cycles, 4)
+    primitive_bounds[:, 1:5] = ev_t
+    step_bounds = steps.copy()
+    step_bounds[:, [2, 3, 5, 6]] = ev_t
+    return SimulatedDemonstration(
+        times=times,
+        T_world_driver_a=T_A,
+        T_world_driver_b=T_B,
+        T_world_needle=T_N,
+        T_world_mandrel=T_world_mandrel_t,
+        events=tuple(events),
+        pairs=pairs_arr,
+        T_tool_needle_a=G_a,
+        T_tool_needle_b=G_b,
+        T_tool_needle_a_regrasp=G_a_re,
+        primitive_bounds=primitive_bounds,
+        step_bounds=step_bounds,
+        insert_bounds=insert_bounds,
+        pull_bounds=pull_bounds,
+        geometry=geo,
+        design=design,
+    )
+
+
+def _ramp_in(times: NDArray[np.float64], t_release: float, ramp_s: float = 0.2) -> NDArray[np.float64]:
+    """A free hand's tremor envelope: 0 at its release, raised-cosine up to 1 over ``ramp_s``."""
+    x = np.clip((times - t_release) / ramp_s, 0.0, 1.0)
+    return 0.5 - 0.5 * np.cos(np.pi * x)

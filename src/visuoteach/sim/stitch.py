@@ -1,0 +1,228 @@
+"""The nominal stitch: where the needle sits and how it turns to pass through a slot pair.
+
+A stitch is a rotation of the needle about its own axis through its centre: the tip follows the needle's
+circle in through the entry slot, under the wall, and out through the exit slot; the handover moves the
+grasp from driver A to driver B without the needle leaving that circle. Everything is expressed in the
+stitch frame of a slot pair (:meth:`visuoteach.vision.sewing.MandrelDesign.T_mandrel_stitch`: origin on
+the outer surface midway between the slots, ``z`` the outward normal, ``x`` from entry to exit, ``y`` along
+the mandrel axis), so one geometry serves every pair.
+
+Geometry
+--------
+The needle's plane contains the stitch ``x`` axis and is tilted by ``tilt_rad`` from the mandrel's
+cross-section (the ``xz`` plane) about ``x``; its centre is ``(0, y_c, h)``. The needle frame at drive
+angle ``phi`` is::
+
+    T_stitch_needle(phi) = Trans(0, y_c, h) · Rx(tilt) · R0 · Rz(phi),   R0 = [x_s, z_s, -y_s] (columns)
+
+so the needle's axis is ``-y_s`` tipped up by the tilt, the tail sits at circle angle ``phi`` and the tip at
+``phi + pi`` (angles in the needle plane, from ``x_s`` towards ``z_s``), and increasing ``phi`` drives the
+tip forward (the needle frame's convention). The drivers hold the needle with their shafts along the
+needle's axis (:meth:`NeedleSpec.T_tool_needle`), so the tilt is also how steeply the shafts rise from the
+mandrel surface.
+
+As the needle turns, its arc sweeps its whole circle, so the wall clearance of the stitch is the smallest
+distance from the circle to the wall (:func:`visuoteach.sim.sewing_check.wall_distance`) less the wire
+radius, and it depends only on the centre: :func:`solve_stitch_geometry` maximises it over the height
+``h`` (a bounded scalar search after a grid), subject to the circle dipping below the inner surface, and
+sets ``y_c`` so the tip crosses the outer surface at the slots' mid-length. For the packaged design
+(outer radius 12 mm, wall 1 mm, 2 mm x 10 mm slots 5 mm apart, 4 mm needle, 0.25 mm wire) the best
+clearance falls with the tilt (``python -m visuoteach.sim.stitch`` prints it):
+
+=========  ============  ==============  ==============================
+tilt       best height   clearance       lowest point of the circle
+=========  ============  ==============  ==============================
+0 deg      2.26 mm       0.174 mm        0.74 mm under the inner surface
+10 deg     2.21 mm       0.167 mm        0.73 mm under
+20 deg     2.07 mm       0.146 mm        0.69 mm under
+30 deg     1.83 mm       0.109 mm        0.64 mm under
+40 deg     1.51 mm       0.055 mm        0.55 mm under
+=========  ============  ==============  ==============================
+
+The binding constraints are the slots' edges: the needle crosses the 1 mm wall at about 38 deg to the
+radial direction, drifting 0.8 mm across the 2 mm slot between the outer and the inner surface, and at the
+optimum the four edges it passes (each slot's outer edge on the far side, inner edge on the near side) are
+equally close, 0.42 mm from the wire's centreline at 0 deg. At 0 deg the
+drivers' shafts would lie along the mandrel 1.7 mm above its surface, through the mandrel body; the
+default 20 deg lifts them off it for 0.03 mm of clearance (and the centre moves 0.9 mm along the axis to
+keep the crossings at the slots' mid-length).
+
+Drive angles (solved from the tip's crossings of the outer surface): ``phi_start`` the tip 1.5 mm of arc
+before its entry; ``phi_entry`` / ``phi_exit`` the tip crossing the outer surface in the entry / exit slot;
+``phi_release = pi``, the symmetric pose where A (near the tail) lets go and B (near the tip) holds on, both
+grasp points above the surface; ``phi_pulled`` the tail 1.5 mm of arc past the exit slot.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import brentq, minimize_scalar
+from scipy.spatial.transform import Rotation
+
+from visuoteach.errors import InvalidInputError
+from visuoteach.geometry import se3
+from visuoteach.sim.sewing_check import wall_distance
+from visuoteach.vision.sewing import MandrelDesign, NeedleSpec
+
+__all__ = ["DEFAULT_TILT_RAD", "StitchGeometry", "solve_stitch_geometry"]
+
+DEFAULT_TILT_RAD = float(np.radians(20.0))
+_R0 = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # columns x_s, z_s, -y_s
+_LEAD_M = 0.0015  # arc the tip travels before its entry, and the tail after its exit
+
+
+@dataclass(frozen=True)
+class StitchGeometry:
+    """The needle's placement for a stitch and the milestones of its drive angle.
+
+    Attributes
+    ----------
+    needle : NeedleSpec
+    tilt_rad : float
+        Tilt of the needle plane from the mandrel cross-section, about the stitch ``x`` axis (rad).
+    centre_m : ndarray, shape (3,)
+        Needle centre in the stitch frame (m).
+    phi_start, phi_entry, phi_exit, phi_release, phi_pulled : float
+        Drive angles (rad): insertion start, tip in the entry slot, tip in the exit slot, handover to B,
+        tail clear of the exit slot.
+    clearance_m : float
+        Smallest gap between the wire's surface and the wall as the needle sweeps its circle (m).
+    """
+
+    needle: NeedleSpec
+    tilt_rad: float
+    centre_m: NDArray[np.float64]
+    phi_start: float
+    phi_entry: float
+    phi_exit: float
+    phi_release: float
+    phi_pulled: float
+    clearance_m: float
+
+    @property
+    def R_stitch_needle0(self) -> NDArray[np.float64]:
+        """Needle orientation at ``phi = 0`` in the stitch frame, shape (3, 3)."""
+        return Rotation.from_rotvec([self.tilt_rad, 0.0, 0.0]).as_matrix() @ _R0
+
+    def T_stitch_needle(self, phi: ArrayLike) -> NDArray[np.float64]:
+        """Needle pose(s) in the stitch frame at drive angle(s) ``phi`` (rad), shape (4, 4) or (n, 4, 4)."""
+        phi = np.asarray(phi, dtype=float)
+        Rz = Rotation.from_rotvec(np.outer(np.atleast_1d(phi), [0.0, 0.0, 1.0])).as_matrix()
+        T = se3.make(self.R_stitch_needle0 @ Rz, self.centre_m)
+        return T[0] if phi.ndim == 0 else T
+
+
+def _circle(centre, R_needle, radius, psi):
+    return centre + radius * np.stack([np.cos(psi), np.sin(psi), np.zeros_like(psi)], -1) @ R_needle.T
+
+
+def solve_stitch_geometry(
+    design: MandrelDesign,
+    needle: NeedleSpec,
+    tilt_rad: float = DEFAULT_TILT_RAD,
+    pair_index: int = 0,
+    n_circle: int = 1440,
+) -> StitchGeometry:
+    """Place the needle for a stitch so its circle passes through both slots with the most wall clearance.
+
+    Parameters
+    ----------
+    design, needle
+        The sewing objects.
+    tilt_rad : float
+        Tilt of the needle plane from the mandrel cross-section (rad), see the module docstring.
+    pair_index : int
+        The slot pair to solve on (all pairs of a regular design give the same answer).
+    n_circle : int
+        Samples on the circle (1440: 0.017 mm apart for the 4 mm needle).
+
+    Raises
+    ------
+    InvalidInputError
+        If no height lets the needle pass under the wall through both slots without touching it.
+    """
+    T_ms = design.T_mandrel_stitch(pair_index)
+    Ri = design.outer_radius_m - design.wall_m
+    r, w = needle.radius_m, needle.wire_radius_m
+    R_n = Rotation.from_rotvec([tilt_rad, 0.0, 0.0]).as_matrix() @ _R0
+    psi = np.linspace(0.0, 2 * np.pi, n_circle, endpoint=False)
+
+    def circle_m(h, y_c=0.0):
+        return (T_ms[:3, :3] @ _circle(np.array([0.0, y_c, h]), R_n, r, psi).T).T + T_ms[:3, 3]
+
+    def y_centre(h):
+        # Centre the tip's crossing of the outer surface (mid-height of the circle's low part) on the slots'
+        # mid-length: the crossing's axial offset is the needle-plane point's y_s component.
+        pts = _circle(np.array([0.0, 0.0, h]), R_n, r, psi)
+        pm = (T_ms[:3, :3] @ pts.T).T + T_ms[:3, 3]
+        rho = np.hypot(pm[:, 0], pm[:, 1])
+        below = rho < design.outer_radius_m
+        if not below.any():
+            return 0.0
+        k = np.flatnonzero(below)
+        edge = k[np.argmin(np.abs(rho[k] - design.outer_radius_m))]
+        return -float(pts[edge, 1])
+
+    def score(h):
+        pm = circle_m(h, y_centre(h))
+        if np.hypot(pm[:, 0], pm[:, 1]).min() >= Ri - w:  # must pass under the wall, not over it
+            return -1.0
+        return float(wall_distance(design, pm).min()) - w
+
+    hs = np.linspace(-r, r, 41)
+    scores = np.array([score(h) for h in hs])
+    i = int(np.argmax(scores))
+    lo, hi = hs[max(i - 1, 0)], hs[min(i + 1, len(hs) - 1)]
+    res = minimize_scalar(lambda h: -score(h), bounds=(lo, hi), method="bounded", options={"xatol": 1e-7})
+    h = float(res.x) if -res.fun >= scores[i] else float(hs[i])
+    clearance = score(h)
+    if clearance <= 0:
+        raise InvalidInputError(
+            f"stitch geometry: a {r * 1e3:.1f} mm needle tilted {np.degrees(tilt_rad):.0f} deg cannot pass through "
+            f"the slots without touching the wall (best clearance {clearance * 1e3:.3f} mm)"
+        )
+    centre = np.array([0.0, y_centre(h), h])
+
+    # The tip's crossings of the outer surface, as drive angles (the tip is at circle angle phi + pi).
+    def tip_rho(phi):
+        p = se3.transform_points(T_ms, _circle(centre, R_n, r, np.array([phi + np.pi]))[0])
+        return float(np.hypot(p[0], p[1]) - design.outer_radius_m)
+
+    grid = np.linspace(0.0, 2 * np.pi, 721)
+    vals = np.array([tip_rho(p) for p in grid])
+    down = np.flatnonzero((vals[:-1] > 0) & (vals[1:] <= 0))
+    up = np.flatnonzero((vals[:-1] < 0) & (vals[1:] >= 0))
+    if len(down) != 1 or len(up) != 1:
+        raise InvalidInputError("stitch geometry: the needle's circle does not cross the wall exactly twice")
+    phi_entry = float(brentq(tip_rho, grid[down[0]], grid[down[0] + 1], xtol=1e-12))
+    phi_exit = float(brentq(tip_rho, grid[up[0]], grid[up[0] + 1], xtol=1e-12))
+    if phi_exit < phi_entry:
+        phi_exit += 2 * np.pi
+    lead = _LEAD_M / r
+    return StitchGeometry(
+        needle=needle,
+        tilt_rad=float(tilt_rad),
+        centre_m=centre,
+        phi_start=phi_entry - lead,
+        phi_entry=phi_entry,
+        phi_exit=phi_exit,
+        phi_release=float(np.pi),
+        phi_pulled=phi_exit + np.pi + lead,
+        clearance_m=clearance,
+    )
+
+
+if __name__ == "__main__":  # pragma: no cover - prints the table of the module docstring
+    from visuoteach.vision.sewing import load_sewing_objects
+
+    d, n = load_sewing_objects()
+    for deg in (0, 10, 20, 30, 40):
+        g = solve_stitch_geometry(d, n, np.radians(deg))
+        print(
+            f"tilt {deg:2d} deg: centre height {g.centre_m[2] * 1e3:.3f} mm, axial {g.centre_m[1] * 1e3:+.3f} mm, "
+            f"clearance {g.clearance_m * 1e3:.3f} mm, entry {np.degrees(g.phi_entry):.1f} deg, "
+            f"exit {np.degrees(g.phi_exit):.1f} deg"
+        )
