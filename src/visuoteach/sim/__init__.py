@@ -1,7 +1,8 @@
 """The simulated cell: MuJoCo arms with kinematic errors, marked tools, the mandrel and needle, and a
 stereo camera with frame rate and latency, behind the same protocols as real hardware
 (:class:`~visuoteach.vision.frames.FrameSource`, :class:`~visuoteach.control.driver.RobotDriver`,
-:class:`~visuoteach.control.driver.Clock`).
+:class:`~visuoteach.control.driver.Clock`); plus the simulated person (demonstrator), the nominal stitch
+and the sewing check.
 
 Typical use::
 
@@ -13,13 +14,30 @@ Typical use::
 
 from visuoteach.sim.camera import CalibrationViews, CameraConfig, SimCamera
 from visuoteach.sim.cell import DT_S, Cell, build_cell
+from visuoteach.sim.demonstrator import (
+    DemonstratorConfig,
+    SimulatedDemonstration,
+    demonstrate,
+    presenting_mandrel_poses,
+)
 from visuoteach.sim.kinematics import DHTable, dh_table
 from visuoteach.sim.layout import ArmSpec, CellSpec, RigSpec, sewing_cell
 from visuoteach.sim.markers import BoardSpec
 from visuoteach.sim.robot import SimClock, SimRobot
+from visuoteach.sim.sewing_check import (
+    REASONS,
+    FailureReason,
+    SewingTolerances,
+    StitchResult,
+    check_stitch,
+    check_stitches,
+    wall_distance,
+)
+from visuoteach.sim.stitch import StitchGeometry, solve_stitch_geometry
 
 __all__ = [
     "DT_S",
+    "REASONS",
     "ArmSpec",
     "BoardSpec",
     "CalibrationViews",
@@ -27,11 +45,23 @@ __all__ = [
     "Cell",
     "CellSpec",
     "DHTable",
+    "DemonstratorConfig",
+    "FailureReason",
     "RigSpec",
+    "SewingTolerances",
     "SimCamera",
     "SimClock",
     "SimRobot",
+    "SimulatedDemonstration",
+    "StitchGeometry",
+    "StitchResult",
     "build_cell",
+    "check_stitch",
+    "check_stitches",
+    "demonstrate",
     "dh_table",
+    "presenting_mandrel_poses",
     "sewing_cell",
+    "solve_stitch_geometry",
+    "wall_distance",
 ]
