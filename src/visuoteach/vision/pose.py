@@ -1,0 +1,328 @@
+"""A tool's pose from its marker corners seen in one or both cameras: one joint solve.
+
+Every corner observation of a tool, in the left and the right image, enters one least-squares problem in
+the tool's six pose parameters, the right image through the rig's extrinsics: a joint perspective-n-point
+over both views, solved by Levenberg-Marquardt. OpenCV's ``solvePnPRefineLM`` is single-camera, hence
+this small solver (the analytic Jacobian of a pinhole projection; distortion is removed from the
+observations first, residuals are scaled back to pixels).
+
+Starting points, each refined and the best kept:
+
+- the previous or predicted pose (temporal consistency);
+- stereo: corners seen in both views triangulated and the body fitted by absolute orientation
+  (:func:`visuoteach.geometry.register_points`);
+- per view, both solutions of IPPE for the largest marker (``SOLVEPNP_IPPE_SQUARE``): a lone planar
+  marker is ambiguous, and the wrong solution must be on the list to be refuted by the other evidence.
+
+The covariance reported is ``s^2 (J^T J)^-1`` at the optimum, with ``s`` the residual's standard error (at
+least ``min_sigma_px``), in the coordinates of a perturbation on the right, ``T_true = T_est exp(d)``,
+translation first: the convention of :class:`visuoteach.vision.ToolPose`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from visuoteach.errors import DegenerateInputError
+from visuoteach.geometry import register_points, se3
+from visuoteach.vision.camera import StereoRig
+from visuoteach.vision.tools import ToolBody, marker_corners_local
+
+__all__ = ["PoseSolution", "ToolObservations", "candidate_poses", "refine_pose", "solve_tool_pose"]
+
+
+@dataclass(frozen=True)
+class ToolObservations:
+    """A tool's corner observations in the rig's views.
+
+    Attributes
+    ----------
+    points_tool : list of ndarray, shape (n_v, 3)
+        Per view (0 left, 1 right), the observed corners' positions in the tool frame (m).
+    pixels : list of ndarray, shape (n_v, 2)
+        The observed pixels (as measured, with lens distortion).
+    weights : list of ndarray, shape (n_v,)
+        Per corner weights (1 for a refined corner).
+    marker_index : list of ndarray of int, shape (n_v,)
+        Index of each corner's marker in the tool's marker list.
+    """
+
+    points_tool: list[NDArray[np.float64]]
+    pixels: list[NDArray[np.float64]]
+    weights: list[NDArray[np.float64]]
+    marker_index: list[NDArray[np.int64]]
+
+    @property
+    def n_corners(self) -> int:
+        """Corner observations over both views."""
+        return int(sum(len(p) for p in self.pixels))
+
+
+@dataclass(frozen=True)
+class PoseSolution:
+    """Result of :func:`refine_pose`.
+
+    Attributes
+    ----------
+    T_cam_tool : ndarray, shape (4, 4)
+    covariance : ndarray, shape (6, 6)
+        Of the right perturbation (translation m, rotation rad, tool frame).
+    rms_px : float
+        Weighted RMS reprojection error (pixels).
+    cost : float
+        Sum of squared weighted residuals (pixels squared).
+    residuals_px : list of ndarray, shape (n_v,)
+        Per view, each corner's reprojection error (pixels).
+    n_corners : int
+    """
+
+    T_cam_tool: NDArray[np.float64]
+    covariance: NDArray[np.float64]
+    rms_px: float
+    cost: float
+    residuals_px: list[NDArray[np.float64]]
+    n_corners: int
+
+
+class _Problem:
+    """The observations in normalised image coordinates, ready for repeated evaluation."""
+
+    def __init__(self, rig: StereoRig, obs: ToolObservations) -> None:
+        cams = (rig.left, rig.right)
+        T_views = (np.eye(4), rig.T_right_left)
+        X, x, w, R_v, t_v, f = [], [], [], [], [], []
+        for v, cam in enumerate(cams):
+            n = len(obs.pixels[v])
+            if n == 0:
+                continue
+            px = np.ascontiguousarray(obs.pixels[v], dtype=np.float64).reshape(-1, 1, 2)
+            x.append(cv2.undistortPoints(px, cam.K, cam.dist).reshape(-1, 2))
+            X.append(obs.points_tool[v])
+            w.append(obs.weights[v])
+            R_v.append(np.broadcast_to(T_views[v][:3, :3], (n, 3, 3)))
+            t_v.append(np.broadcast_to(T_views[v][:3, 3], (n, 3)))
+            f.append(np.full(n, 0.5 * (cam.K[0, 0] + cam.K[1, 1])))
+        self.X = np.concatenate(X)
+        self.x = np.concatenate(x)
+        self.sw = np.sqrt(np.concatenate(w))
+        self.R_v = np.concatenate(R_v)
+        self.t_v = np.concatenate(t_v)
+        self.f = np.concatenate(f)
+        self.sizes = [len(p) for p in obs.pixels]
+
+    def residuals(self, T: NDArray[np.float64], jacobian: bool = False):
+        R, t = T[:3, :3], T[:3, 3]
+        p_cam = self.X @ R.T + t
+        p = np.einsum("nij,nj->ni", self.R_v, p_cam) + self.t_v
+        z = p[:, 2]
+        bad = z <= 1e-6
+        z = np.where(bad, 1e-6, z)
+        r = (p[:, :2] / z[:, None] - self.x) * (self.f * self.sw)[:, None]
+        r[bad] = 1e3
+        if not jacobian:
+            return r.reshape(-1), None
+        # d p / d(rho, omega) for T exp(d): R_v [R, -R [X]x]
+        RvR = np.einsum("nij,jk->nik", self.R_v, R)
+        Xh = np.zeros((len(self.X), 3, 3))
+        Xh[:, 0, 1], Xh[:, 0, 2], Xh[:, 1, 2] = -self.X[:, 2], self.X[:, 1], -self.X[:, 0]
+        Xh[:, 1, 0], Xh[:, 2, 0], Xh[:, 2, 1] = self.X[:, 2], -self.X[:, 1], self.X[:, 0]
+        dp = np.concatenate([RvR, -np.einsum("nij,njk->nik", RvR, Xh)], axis=2)  # (n, 3, 6)
+        inv_z = 1.0 / z
+        P = np.zeros((len(z), 2, 3))
+        P[:, 0, 0] = P[:, 1, 1] = inv_z
+        P[:, 0, 2] = -p[:, 0] * inv_z**2
+        P[:, 1, 2] = -p[:, 1] * inv_z**2
+        J = np.einsum("nij,njk->nik", P, dp) * (self.f * self.sw)[:, None, None]
+        return r.reshape(-1), J.reshape(-1, 6)
+
+
+def refine_pose(
+    rig: StereoRig,
+    obs: ToolObservations,
+    T0: NDArray[np.float64],
+    *,
+    max_iterations: int = 20,
+    min_sigma_px: float = 0.05,
+    _problem: _Problem | None = None,
+) -> PoseSolution:
+    """Levenberg-Marquardt on the joint reprojection error of all corners in both views.
+
+    Parameters
+    ----------
+    rig : StereoRig
+    obs : ToolObservations
+        At least 4 corners in total.
+    T0 : ndarray, shape (4, 4)
+        Starting pose ``T_cam_tool``.
+    max_iterations : int
+    min_sigma_px : float
+        Floor on the residual standard error used for the covariance (pixels).
+
+    Returns
+    -------
+    PoseSolution
+    """
+    if obs.n_corners < 4:
+        raise DegenerateInputError(f"pose: need at least 4 corners, got {obs.n_corners}")
+    prob = _problem if _problem is not None else _Problem(rig, obs)
+    T = np.array(T0, dtype=float)
+    r, J = prob.residuals(T, jacobian=True)
+    cost = float(r @ r)
+    lam = 1e-3
+    for _ in range(max_iterations):
+        A = J.T @ J
+        g = J.T @ r
+        step_ok = False
+        for _ in range(8):
+            try:
+                d = -np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), g)
+            except np.linalg.LinAlgError:
+                lam *= 10
+                continue
+            T_new = T @ se3.exp(d)
+            r_new, _ = prob.residuals(T_new)
+            c_new = float(r_new @ r_new)
+            if c_new < cost:
+                step_ok = True
+                break
+            lam *= 10
+        if not step_ok:
+            break
+        converged = cost - c_new < 1e-10 * max(cost, 1e-12) or np.max(np.abs(d)) < 1e-9
+        T, cost = T_new, c_new
+        lam = max(lam / 10, 1e-7)
+        r, J = prob.residuals(T, jacobian=True)
+        if converged:
+            break
+    m = len(r)
+    dof = max(m - 6, 1)
+    sigma2 = max(cost / dof, min_sigma_px**2)
+    try:
+        cov = sigma2 * np.linalg.inv(J.T @ J)
+    except np.linalg.LinAlgError:
+        cov = np.full((6, 6), np.inf)
+    err = np.linalg.norm(r.reshape(-1, 2), axis=1) / np.maximum(prob.sw, 1e-12)
+    per_view, k = [], 0
+    for n in prob.sizes:
+        per_view.append(err[k : k + n])
+        k += n
+    wsum = float(np.sum(prob.sw**2))
+    return PoseSolution(
+        T_cam_tool=se3.as_pose(T, "pose"),
+        covariance=cov,
+        rms_px=float(np.sqrt(cost / max(wsum, 1e-12))),
+        cost=cost,
+        residuals_px=per_view,
+        n_corners=obs.n_corners,
+    )
+
+
+def candidate_poses(
+    rig: StereoRig, tool: ToolBody, obs: ToolObservations, prior: NDArray[np.float64] | None = None
+) -> list[NDArray[np.float64]]:
+    """Starting poses ``T_cam_tool`` for :func:`refine_pose` (see the module docstring)."""
+    out: list[NDArray[np.float64]] = [] if prior is None else [np.array(prior, float)]
+    T_views = (np.eye(4), rig.T_right_left)
+    cams = (rig.left, rig.right)
+    # Stereo: corners of markers seen in both views, triangulated, body fitted.
+    common = np.intersect1d(np.unique(obs.marker_index[0]), np.unique(obs.marker_index[1]))
+    if len(common):
+        sel = [np.isin(obs.marker_index[v], common) for v in (0, 1)]
+        keys = [obs.marker_index[v][sel[v]] * 4 + _corner_slot(obs.points_tool[v][sel[v]], tool) for v in (0, 1)]
+        _, ia, ib = np.intersect1d(keys[0], keys[1], return_indices=True)
+        if len(ia) >= 4:
+            xl = cv2.undistortPoints(obs.pixels[0][sel[0]][ia].reshape(-1, 1, 2), cams[0].K, cams[0].dist)
+            xr = cv2.undistortPoints(obs.pixels[1][sel[1]][ib].reshape(-1, 1, 2), cams[1].K, cams[1].dist)
+            Xh = cv2.triangulatePoints(np.eye(3, 4), T_views[1][:3], xl.reshape(-1, 2).T, xr.reshape(-1, 2).T)
+            P_cam = (Xh[:3] / Xh[3]).T
+            if np.all(np.isfinite(P_cam)) and np.all(P_cam[:, 2] > 0):
+                try:
+                    reg = register_points(obs.points_tool[0][sel[0]][ia], P_cam)
+                    out.append(reg.T)
+                except DegenerateInputError:
+                    pass
+    # Per view: both IPPE solutions of the largest marker.
+    T_tool_marker = tool.T_tool_marker()
+    for v in (0, 1):
+        mi = obs.marker_index[v]
+        if len(mi) < 4:
+            continue
+        best, best_area = None, 0.0
+        for m in np.unique(mi):
+            sel = mi == m
+            if np.count_nonzero(sel) != 4:
+                continue
+            c = obs.pixels[v][sel]
+            area = abs(float(np.cross(c[2] - c[0], c[3] - c[1]))) / 2
+            if area > best_area:
+                best, best_area = m, area
+        if best is None:
+            continue
+        sel = mi == best
+        order = np.argsort(_corner_slot(obs.points_tool[v][sel], tool))
+        img = np.ascontiguousarray(obs.pixels[v][sel][order], dtype=np.float64).reshape(4, 1, 2)
+        obj = marker_corners_local(tool.markers[best].size_m)
+        ok, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, img, cams[v].K, cams[v].dist, flags=cv2.SOLVEPNP_IPPE_SQUARE)
+        if not ok:
+            continue
+        T_cam_view = se3.inv(T_views[v])
+        for rv, tv in zip(rvecs, tvecs, strict=True):
+            T_view_marker = se3.from_rotvec(np.ravel(rv), np.ravel(tv))
+            out.append(T_cam_view @ T_view_marker @ se3.inv(T_tool_marker[best]))
+    return out
+
+
+def _corner_slot(points_tool: NDArray[np.float64], tool: ToolBody) -> NDArray[np.int64]:
+    """Which corner (0-3) of its marker each tool-frame point is, by nearest corner."""
+    all_c = tool.corners_tool().reshape(-1, 3)
+    d = np.linalg.norm(points_tool[:, None, :] - all_c[None], axis=2)
+    return np.argmin(d, axis=1) % 4
+
+
+def _distinct(poses: list[NDArray[np.float64]], rot_tol_rad: float = 0.05, trans_tol_m: float = 0.002):
+    out: list[NDArray[np.float64]] = []
+    for T in poses:
+        if all(se3.rotation_angle(T, U) > rot_tol_rad or se3.translation_distance(T, U) > trans_tol_m for U in out):
+            out.append(T)
+    return out
+
+
+def solve_tool_pose(
+    rig: StereoRig,
+    tool: ToolBody,
+    obs: ToolObservations,
+    prior: NDArray[np.float64] | None = None,
+    *,
+    max_iterations: int = 20,
+) -> list[PoseSolution]:
+    """All distinct local optima from the starting poses, best (lowest cost) first.
+
+    Two solutions of similar cost mean the evidence is ambiguous (one marker in one view); the caller
+    settles it with more evidence (predicted faces) or the prior.
+
+    Raises
+    ------
+    DegenerateInputError
+        Fewer than 4 corners.
+    """
+    if obs.n_corners < 4:
+        raise DegenerateInputError(f"pose of {tool.name}: need at least 4 corners, got {obs.n_corners}")
+    prob = _Problem(rig, obs)
+    starts = _distinct(candidate_poses(rig, tool, obs, prior))
+    sols = [refine_pose(rig, obs, T0, max_iterations=max_iterations, _problem=prob) for T0 in starts]
+    sols.sort(key=lambda s: s.cost)
+    out: list[PoseSolution] = []
+    for s in sols:
+        if not np.isfinite(s.cost):
+            continue
+        if all(
+            se3.rotation_angle(s.T_cam_tool, u.T_cam_tool) > 0.02
+            or se3.translation_distance(s.T_cam_tool, u.T_cam_tool) > 5e-4
+            for u in out
+        ):
+            out.append(s)
+    return out

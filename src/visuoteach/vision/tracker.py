@@ -1,0 +1,467 @@
+"""The per-frame tool tracker: detect, track, refine and solve, for every tool, on each stereo pair.
+
+One :meth:`Tracker.step` per stereo frame:
+
+1. per view (the two views in parallel threads; OpenCV releases the GIL): ArUco detection, in regions of
+   interest around the markers predicted from each tool's last poses (constant velocity) or in the whole
+   image when a tool has no prediction or every ``full_detect_interval`` frames;
+2. the paper's forward-backward corner tracking for markers seen in the previous frame and missed now;
+3. every corner set refined by ECC alignment of the marker's pattern (:mod:`.refine`): this removes
+   ArUco's inward corner bias, and a tracked marker whose pattern no longer matches (correlation below
+   ``min_correlation``) is refused rather than allowed to drift;
+4. per tool, one joint solve over all its corners in both views (:mod:`.pose`), with several starting
+   poses against planar ambiguity;
+5. the faces the detector missed predicted from that pose in both views, aligned by ECC and kept when
+   their correlation is at least ``min_correlation``; when the best two solutions are close in cost,
+   the one whose predicted faces are found wins; then the final solve, with markers whose residual
+   exceeds ``max_marker_residual_px`` dropped.
+
+A tool with no detected or tracked marker but a recent pose is searched for where its prediction puts
+it (step 5 alone); its pose is then ``tracked``.
+"""
+
+from __future__ import annotations
+
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from visuoteach.errors import DegenerateInputError, InvalidInputError
+from visuoteach.geometry import se3
+from visuoteach.vision.camera import CameraModel, StereoRig
+from visuoteach.vision.detect import MarkerDetector, MarkerObservation
+from visuoteach.vision.fbtrack import CornerTracker
+from visuoteach.vision.frames import StereoFrame
+from visuoteach.vision.pose import PoseSolution, ToolObservations, refine_pose, solve_tool_pose
+from visuoteach.vision.records import ToolPose
+from visuoteach.vision.refine import EccRefiner
+from visuoteach.vision.tools import ToolBody
+
+__all__ = ["Tracker", "TrackerConfig"]
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Settings of :class:`Tracker` (pixels unless named otherwise).
+
+    Attributes
+    ----------
+    blur_sigma_px : float
+        Expected image blur, for the ECC templates.
+    refine : bool
+        ECC refinement of corners (off: ArUco's sub-pixel corners are used as they are).
+    predict_faces : bool
+        Look for the faces the detector missed where the pose puts them.
+    min_correlation : float
+        ECC correlation a tracked or predicted marker needs to be kept.
+    min_face_cos : float
+        A face is predicted in a view only if the cosine between its normal and the line of sight is at
+        least this.
+    roi_margin_px : float
+        Margin around predicted markers for region-of-interest detection.
+    full_detect_interval : int
+        Whole-image detection at least every this many frames (new tools, recovery); 1 always.
+    tau_px, drop_px, max_track_age : float, float, int
+        Forward-backward tracker: inlier error, drop threshold, longest run without a detection.
+    max_pose_age : int
+        Frames a tool may go without any observation and still be searched for at its prediction.
+    max_marker_residual_px : float
+        Markers whose RMS reprojection error in the joint solve exceeds this are dropped.
+    max_rms_px : float
+        A solve whose final RMS exceeds this gives no pose.
+    threads : int
+        1: views processed in turn; 2: in two threads.
+    """
+
+    blur_sigma_px: float = 1.1
+    refine: bool = True
+    predict_faces: bool = True
+    min_correlation: float = 0.8
+    min_face_cos: float = 0.2
+    roi_margin_px: float = 14.0
+    full_detect_interval: int = 30
+    tau_px: float = 1.0
+    drop_px: float = 5.0
+    max_track_age: int = 15
+    max_pose_age: int = 5
+    max_marker_residual_px: float = 1.5
+    max_rms_px: float = 1.5
+    threads: int = 2
+
+    def __post_init__(self) -> None:
+        if self.threads not in (1, 2):
+            raise InvalidInputError(f"tracker config: threads must be 1 or 2, got {self.threads}")
+        if not 0 < self.min_correlation < 1:
+            raise InvalidInputError(f"tracker config: min_correlation must be in (0, 1), got {self.min_correlation}")
+        if self.full_detect_interval < 1:
+            raise InvalidInputError("tracker config: full_detect_interval must be at least 1")
+
+
+@dataclass
+class _ToolState:
+    T: NDArray[np.float64] | None = None
+    t: float = 0.0
+    T_prev: NDArray[np.float64] | None = None
+    t_prev: float = 0.0
+    age: int = 0
+
+
+@dataclass
+class _Obs:
+    """An observation with its weight in the solve."""
+
+    obs: MarkerObservation
+    weight: float
+
+
+class Tracker:
+    """Tool poses from stereo frames, for a set of tool bodies.
+
+    Parameters
+    ----------
+    rig : StereoRig
+    tools : list of ToolBody or dict of str to ToolBody
+        Tools to track; marker ids must not repeat within a dictionary.
+    config : TrackerConfig, optional
+    """
+
+    def __init__(
+        self, rig: StereoRig, tools: list[ToolBody] | dict[str, ToolBody], config: TrackerConfig | None = None
+    ) -> None:
+        self.rig = rig
+        self.tools = list(tools.values()) if isinstance(tools, dict) else list(tools)
+        if not self.tools:
+            raise InvalidInputError("tracker: no tools to track")
+        self.config = config or TrackerConfig()
+        self._owner: dict[tuple[str, int], tuple[int, int]] = {}
+        for ti, tool in enumerate(self.tools):
+            for mi, m in enumerate(tool.markers):
+                key = (tool.dictionary, m.id)
+                if key in self._owner:
+                    raise InvalidInputError(f"tracker: marker {m.id} of {tool.dictionary} is on two tools")
+                self._owner[key] = (ti, mi)
+        dicts = sorted({t.dictionary for t in self.tools})
+        self._detectors = {d: MarkerDetector(d) for d in dicts}
+        self._refiners = {d: EccRefiner(d, blur_sigma_px=self.config.blur_sigma_px) for d in dicts}
+        self._corners_tool = [t.corners_tool() for t in self.tools]
+        self._T_tool_marker = [t.T_tool_marker() for t in self.tools]
+        self._cams: tuple[CameraModel, CameraModel] = (rig.left, rig.right)
+        self._T_views = (np.eye(4), rig.T_right_left)
+        self._pool: ThreadPoolExecutor | None = None
+        self.reset()
+
+    # -- public API -----------------------------------------------------------------------------------
+
+    def reset(self) -> None:
+        """Forget all state: poses, tracks, the frame count."""
+        c = self.config
+        self._fb = [CornerTracker(c.tau_px, c.drop_px, c.max_track_age) for _ in range(2)]
+        self._state = [_ToolState() for _ in self.tools]
+        self._frames = 0
+        self.last_observations: list[list[MarkerObservation]] = [[], []]
+
+    def close(self) -> None:
+        """Stop the worker thread (if any)."""
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
+
+    def __enter__(self) -> Tracker:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def step(self, frame: StereoFrame) -> list[ToolPose]:
+        """Poses of all tools in one stereo frame, in the order of :attr:`tools`.
+
+        Parameters
+        ----------
+        frame : StereoFrame
+            Grey or BGR images of the rig's image size.
+
+        Returns
+        -------
+        list of ToolPose
+            One per tool; ``status == "lost"`` (no pose) for a tool not found.
+        """
+        grays = [self._gray(frame.left.image, 0), self._gray(frame.right.image, 1)]
+        t = frame.t_capture
+        preds = [self._predict(s, t) for s in self._state]
+        full = self._frames % self.config.full_detect_interval == 0 or any(
+            p is None for p in preds
+        )  # a tool without a prediction can only be found in the whole image
+        fronts = self._map(lambda v: self._front(v, grays[v], preds, full), (0, 1))
+        per_tool = [[[], []] for _ in self.tools]
+        for v in (0, 1):
+            for o in fronts[v]:
+                ti, _ = self._owner_of(o.obs)
+                per_tool[ti][v].append(o)
+        results: list[ToolPose] = []
+        final = [[], []]
+        for ti, tool in enumerate(self.tools):
+            pose, used = self._solve(ti, tool, per_tool[ti], grays, preds[ti], t)
+            results.append(pose)
+            for v in (0, 1):
+                final[v] += [o.obs for o in used[v]]
+        for v in (0, 1):
+            self._fb[v].update(grays[v], final[v])
+        self.last_observations = final
+        self._frames += 1
+        return results
+
+    # -- stages -----------------------------------------------------------------------------------------
+
+    def _gray(self, image: NDArray[np.uint8], v: int) -> NDArray[np.uint8]:
+        w, h = self._cams[v].image_size
+        if image.shape[:2] != (h, w):
+            side = "left" if v == 0 else "right"
+            raise InvalidInputError(f"tracker: {side} image is {image.shape[1]}x{image.shape[0]}, rig says {w}x{h}")
+        return image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+
+    def _map(self, fn, items):
+        if self.config.threads == 1:
+            return [fn(i) for i in items]
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="visuoteach-tracker")
+        items = list(items)
+        futs = [self._pool.submit(fn, i) for i in items[1:]]
+        first = fn(items[0])
+        return [first] + [f.result() for f in futs]
+
+    def _owner_of(self, obs: MarkerObservation) -> tuple[int, int]:
+        for d in self._detectors:
+            key = (d, obs.marker_id)
+            if key in self._owner:
+                return self._owner[key]
+        raise KeyError(obs.marker_id)
+
+    def _predict(self, s: _ToolState, t: float) -> NDArray[np.float64] | None:
+        if s.T is None or s.age > self.config.max_pose_age:
+            return None
+        if s.T_prev is None or s.t <= s.t_prev or t <= s.t:
+            return s.T
+        xi = se3.log(se3.inv(s.T_prev) @ s.T) * ((t - s.t) / (s.t - s.t_prev))
+        if np.linalg.norm(xi[:3]) > 0.05 or np.linalg.norm(xi[3:]) > 0.5:
+            return s.T
+        return s.T @ se3.exp(xi)
+
+    def _visible(self, ti: int, v: int, T_cam_tool: NDArray[np.float64]) -> tuple[NDArray[np.int64], NDArray]:
+        """Markers of tool ti facing view v at this pose, and their projected corners, (k,), (k, 4, 2)."""
+        T_view_marker = self._T_views[v] @ T_cam_tool @ self._T_tool_marker[ti]
+        pos = T_view_marker[:, :3, 3]
+        cos = -np.einsum("ni,ni->n", pos / np.linalg.norm(pos, axis=1, keepdims=True), T_view_marker[:, :3, 2])
+        idx = np.flatnonzero((cos >= self.config.min_face_cos) & (pos[:, 2] > 0))
+        if len(idx) == 0:
+            return idx, np.zeros((0, 4, 2))
+        P = se3.transform_points(self._T_views[v] @ T_cam_tool, self._corners_tool[ti][idx].reshape(-1, 3))
+        return idx, self._cams[v].project(P).reshape(-1, 4, 2)
+
+    def _front(self, v: int, gray, preds, full: bool) -> list[_Obs]:
+        """Detection, forward-backward tracking and refinement in one view."""
+        c = self.config
+        rois = None
+        if not full:
+            rois = []
+            for ti, T in enumerate(preds):
+                if T is None:
+                    continue
+                _, px = self._visible(ti, v, T)
+                if len(px) == 0:
+                    continue
+                lo, hi = px.reshape(-1, 2).min(0), px.reshape(-1, 2).max(0)
+                m = c.roi_margin_px + 0.25 * float(np.max(hi - lo))
+                rois.append((int(lo[0] - m), int(lo[1] - m), int(np.ceil(hi[0] + m)), int(np.ceil(hi[1] + m))))
+        found: list[MarkerObservation] = []
+        for d, det in self._detectors.items():
+            found += [o for o in det.detect(gray, rois) if (d, o.marker_id) in self._owner]
+        seen = {o.marker_id for o in found}
+        missing = [i for i in self._fb[v].ids if i not in seen]
+        tracked = self._fb[v].track(gray, missing) if missing else []
+        out: list[_Obs] = []
+        for o in found:
+            out.append(self._refined(gray, o, required=False))
+        for tm in tracked:
+            if c.refine:
+                r = self._refined(gray, tm.observation, required=True)
+                if r is not None:
+                    out.append(r)
+            elif tm.inliers.all():
+                out.append(_Obs(tm.observation, 1.0))
+        return [o for o in out if o is not None]
+
+    def _refined(self, gray, o: MarkerObservation, required: bool, coarse: bool = False) -> _Obs | None:
+        c = self.config
+        if not c.refine:
+            return _Obs(o, 1.0)
+        ti, _ = self._owner_of(o)
+        r = self._refiners[self.tools[ti].dictionary].refine(gray, o.marker_id, o.corners, coarse=coarse)
+        if r is None or r[1] < c.min_correlation:
+            # A detection whose pattern will not align (partly hidden, say) keeps ArUco's corners at a
+            # low weight; a tracked or predicted marker that does not align is refused.
+            return None if required else _Obs(o, 0.1)
+        return _Obs(MarkerObservation(o.marker_id, r[0], o.source, r[1]), 1.0)
+
+    def _tool_obs(self, ti: int, obs: list[list[_Obs]]) -> ToolObservations:
+        P, X, W, M = [], [], [], []
+        tool = self.tools[ti]
+        for v in (0, 1):
+            if obs[v]:
+                mi = np.array([tool.marker_index(o.obs.marker_id) for o in obs[v]])
+                X.append(self._corners_tool[ti][mi].reshape(-1, 3))
+                P.append(np.concatenate([o.obs.corners for o in obs[v]]))
+                W.append(np.repeat([o.weight for o in obs[v]], 4).astype(float))
+                M.append(np.repeat(mi, 4))
+            else:
+                X.append(np.zeros((0, 3)))
+                P.append(np.zeros((0, 2)))
+                W.append(np.zeros(0))
+                M.append(np.zeros(0, np.int64))
+        return ToolObservations(X, P, W, M)
+
+    def _predicted_faces(self, ti: int, T: NDArray[np.float64], obs: list[list[_Obs]], grays) -> list[list[_Obs]]:
+        """Faces of tool ti not yet observed, looked for where pose T puts them, in both views.
+
+        When the pose comes from one view only, its depth is uncertain by a few per cent, which moves
+        the faces in the other view along the epipolar line by several pixels, beyond ECC's reach: there
+        the search is repeated from poses moved along the line of sight.
+        """
+        tool = self.tools[ti]
+
+        def one(v: int) -> list[_Obs]:
+            have = {o.obs.marker_id for o in obs[v]}
+            mono = not obs[v] and bool(obs[1 - v])
+            poses = [T]
+            if mono:
+                T_cam_view = (np.eye(4), self.rig.T_cam_right)[1 - v]
+                for d in (-0.02, 0.02, -0.04, 0.04):
+                    # Scale the pose's position about the observing camera's centre.
+                    U = se3.inv(T_cam_view) @ T
+                    U[:3, 3] *= 1.0 + d
+                    poses.append(T_cam_view @ U)
+            out = []
+            for Tp in poses:
+                idx, px = self._visible(ti, v, Tp)
+                for k, mi in enumerate(idx):
+                    mid = tool.markers[mi].id
+                    if mid in have:
+                        continue
+                    o = MarkerObservation(mid, px[k], "predicted")
+                    r = self._refined(grays[v], o, required=True, coarse=True)
+                    if r is not None:
+                        out.append(r)
+                        have.add(mid)
+                if out and mono:
+                    break
+            return out
+
+        return self._map(one, (0, 1))
+
+    def _solve(self, ti: int, tool: ToolBody, obs: list[list[_Obs]], grays, pred, t: float):
+        c = self.config
+        s = self._state[ti]
+        lost = (ToolPose(t=t, tool=tool.name, T_cam_tool=None, status="lost"), [[], []])
+        base = self._tool_obs(ti, obs)
+        sols: list[PoseSolution] = []
+        if base.n_corners >= 4:
+            sols = solve_tool_pose(self.rig, tool, base, pred)
+        if not sols and (pred is None or not (c.predict_faces and c.refine)):
+            self._lose(s)
+            return lost
+        best, best_obs = (sols[0], obs) if sols else (None, obs)
+        if c.predict_faces and c.refine:
+            # Candidates to test with predicted faces: the best solution and others of comparable cost
+            # (planar ambiguity), or the prediction when nothing was observed.
+            starts = [x.T_cam_tool for x in sols[:3] if x.cost <= 4.0 * sols[0].cost + 2.0 * base.n_corners]
+            if not starts:
+                starts = [pred]
+            trials = []
+            for T in starts:
+                extra = self._predicted_faces(ti, T, obs, grays)
+                o = [obs[0] + extra[0], obs[1] + extra[1]]
+                sol = self._weighted_solve(ti, o, T)
+                if sol is not None:
+                    trials.append((len(o[0]) + len(o[1]), -sol.rms_px, sol, o))
+            if trials:
+                trials.sort(key=lambda x: (x[0], x[1]), reverse=True)
+                _, _, best, best_obs = trials[0]
+                # A second round: faces the first guess put too far off for ECC to find.
+                extra = self._predicted_faces(ti, best.T_cam_tool, best_obs, grays)
+                if extra[0] or extra[1]:
+                    o = [best_obs[0] + extra[0], best_obs[1] + extra[1]]
+                    sol = self._weighted_solve(ti, o, best.T_cam_tool)
+                    if sol is not None:
+                        best, best_obs = sol, o
+        if best is None:
+            self._lose(s)
+            return lost
+        # Drop markers that disagree with the joint solution, then solve once more.
+        best, best_obs = self._reject_outliers(ti, best, best_obs)
+        if best is None or best.rms_px > c.max_rms_px:
+            self._lose(s)
+            return lost
+        detected = any(o.obs.source == "detected" for v in (0, 1) for o in best_obs[v])
+        s.T_prev, s.t_prev = (s.T, s.t) if s.T is not None and s.age == 0 else (None, 0.0)
+        s.T, s.t, s.age = best.T_cam_tool, t, 0
+        pose = ToolPose(
+            t=t,
+            tool=tool.name,
+            T_cam_tool=best.T_cam_tool,
+            status="detected" if detected else "tracked",
+            covariance=best.covariance,
+            reprojection_rms_px=best.rms_px,
+            n_corners=best.n_corners,
+        )
+        return pose, best_obs
+
+    def _weighted_solve(self, ti: int, obs: list[list[_Obs]], T0) -> PoseSolution | None:
+        """Solve with each marker weighted by how squarely it faces its camera at pose T0.
+
+        A face seen obliquely is foreshortened: its aligned corners are several times less precise
+        along the squeezed direction (0.4 px against 0.12 px measured on renders below cos 0.5).
+        """
+        to = self._tool_obs(ti, obs)
+        if to.n_corners < 4:
+            return None
+        w = []
+        for v in (0, 1):
+            if len(to.marker_index[v]) == 0:
+                w.append(to.weights[v])
+                continue
+            T = self._T_views[v] @ T0 @ self._T_tool_marker[ti][to.marker_index[v]]
+            pos = T[:, :3, 3]
+            cos = -np.einsum("ni,ni->n", pos / np.linalg.norm(pos, axis=1, keepdims=True), T[:, :3, 2])
+            w.append(to.weights[v] * np.clip(cos, 0.05, 1.0) ** 2)
+        to = ToolObservations(to.points_tool, to.pixels, w, to.marker_index)
+        try:
+            return refine_pose(self.rig, to, T0)
+        except DegenerateInputError:
+            return None
+
+    def _reject_outliers(self, ti: int, sol: PoseSolution, obs: list[list[_Obs]]):
+        c = self.config
+        for _ in range(2):
+            keep = [[], []]
+            dropped = False
+            for v in (0, 1):
+                for k, o in enumerate(obs[v]):
+                    e = sol.residuals_px[v][4 * k : 4 * k + 4]
+                    if np.sqrt(np.mean(e**2)) > c.max_marker_residual_px:
+                        dropped = True
+                    else:
+                        keep[v].append(o)
+            if not dropped:
+                return sol, obs
+            sol = self._weighted_solve(ti, keep, sol.T_cam_tool)
+            if sol is None:
+                return None, keep
+            obs = keep
+        return sol, obs
+
+    def _lose(self, s: _ToolState) -> None:
+        s.age += 1
+        if s.age > self.config.max_pose_age:
+            s.T = s.T_prev = None
