@@ -128,7 +128,7 @@ class MarkerDetector:
             return []
         ids = np.asarray(ids).reshape(-1)
         return [
-            MarkerObservation(int(i), np.asarray(c, float).reshape(4, 2) + [dx, dy], "detected")
+            MarkerObservation(int(i), np.asarray(c, float).reshape(4, 2) + np.array([dx, dy]), "detected")
             for i, c in zip(ids, corners, strict=True)
         ]
 

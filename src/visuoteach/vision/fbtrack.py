@@ -50,7 +50,7 @@ def forward_backward(
     cur: NDArray[np.uint8],
     points: NDArray[np.float64],
     *,
-    win_size: int = 11,
+    win_size: int = 15,
     max_level: int = 2,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Points tracked from ``prev`` to ``cur`` and their forward-backward errors.
@@ -104,7 +104,7 @@ class CornerTracker:
     """
 
     def __init__(
-        self, tau_px: float = 1.0, drop_px: float = 5.0, max_age: int = 15, win_size: int = 11, max_level: int = 2
+        self, tau_px: float = 1.0, drop_px: float = 5.0, max_age: int = 15, win_size: int = 15, max_level: int = 2
     ) -> None:
         if not 0 < tau_px <= drop_px:
             raise InvalidInputError(f"corner tracker: need 0 < tau_px <= drop_px, got {tau_px}, {drop_px}")

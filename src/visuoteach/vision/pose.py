@@ -94,50 +94,58 @@ class _Problem:
     def __init__(self, rig: StereoRig, obs: ToolObservations) -> None:
         cams = (rig.left, rig.right)
         T_views = (np.eye(4), rig.T_right_left)
-        X, x, w, R_v, t_v, f = [], [], [], [], [], []
+        self.blocks = []  # per view with observations: (R_v, t_v, X, x, f * sqrt(w))
+        self.sizes = [len(p) for p in obs.pixels]
+        sws = []
         for v, cam in enumerate(cams):
             n = len(obs.pixels[v])
             if n == 0:
                 continue
             px = np.ascontiguousarray(obs.pixels[v], dtype=np.float64).reshape(-1, 1, 2)
-            x.append(cv2.undistortPoints(px, cam.K, cam.dist).reshape(-1, 2))
-            X.append(obs.points_tool[v])
-            w.append(obs.weights[v])
-            R_v.append(np.broadcast_to(T_views[v][:3, :3], (n, 3, 3)))
-            t_v.append(np.broadcast_to(T_views[v][:3, 3], (n, 3)))
-            f.append(np.full(n, 0.5 * (cam.K[0, 0] + cam.K[1, 1])))
-        self.X = np.concatenate(X)
-        self.x = np.concatenate(x)
-        self.sw = np.sqrt(np.concatenate(w))
-        self.R_v = np.concatenate(R_v)
-        self.t_v = np.concatenate(t_v)
-        self.f = np.concatenate(f)
-        self.sizes = [len(p) for p in obs.pixels]
+            x = cv2.undistortPoints(px, cam.K, cam.dist).reshape(-1, 2)
+            sw = np.sqrt(np.asarray(obs.weights[v], float))
+            fsw = 0.5 * (cam.K[0, 0] + cam.K[1, 1]) * sw
+            X = np.asarray(obs.points_tool[v], float)
+            Xh = np.zeros((n, 3, 3))
+            Xh[:, 0, 1], Xh[:, 0, 2], Xh[:, 1, 2] = -X[:, 2], X[:, 1], -X[:, 0]
+            Xh[:, 1, 0], Xh[:, 2, 0], Xh[:, 2, 1] = X[:, 2], -X[:, 1], X[:, 0]
+            self.blocks.append((T_views[v][:3, :3], T_views[v][:3, 3], X, x, fsw, Xh))
+            sws.append(sw)
+        self.sw = np.concatenate(sws)
 
     def residuals(self, T: NDArray[np.float64], jacobian: bool = False):
         R, t = T[:3, :3], T[:3, 3]
-        p_cam = self.X @ R.T + t
-        p = np.einsum("nij,nj->ni", self.R_v, p_cam) + self.t_v
-        z = p[:, 2]
-        bad = z <= 1e-6
-        z = np.where(bad, 1e-6, z)
-        r = (p[:, :2] / z[:, None] - self.x) * (self.f * self.sw)[:, None]
-        r[bad] = 1e3
-        if not jacobian:
-            return r.reshape(-1), None
-        # d p / d(rho, omega) for T exp(d): R_v [R, -R [X]x]
-        RvR = np.einsum("nij,jk->nik", self.R_v, R)
-        Xh = np.zeros((len(self.X), 3, 3))
-        Xh[:, 0, 1], Xh[:, 0, 2], Xh[:, 1, 2] = -self.X[:, 2], self.X[:, 1], -self.X[:, 0]
-        Xh[:, 1, 0], Xh[:, 2, 0], Xh[:, 2, 1] = self.X[:, 2], -self.X[:, 1], self.X[:, 0]
-        dp = np.concatenate([RvR, -np.einsum("nij,njk->nik", RvR, Xh)], axis=2)  # (n, 3, 6)
-        inv_z = 1.0 / z
-        P = np.zeros((len(z), 2, 3))
-        P[:, 0, 0] = P[:, 1, 1] = inv_z
-        P[:, 0, 2] = -p[:, 0] * inv_z**2
-        P[:, 1, 2] = -p[:, 1] * inv_z**2
-        J = np.einsum("nij,njk->nik", P, dp) * (self.f * self.sw)[:, None, None]
-        return r.reshape(-1), J.reshape(-1, 6)
+        rs, Js = [], []
+        for R_v, t_v, X, x, fsw, Xh in self.blocks:
+            RvR = R_v @ R
+            p = X @ RvR.T + (R_v @ t + t_v)
+            z = p[:, 2]
+            bad = z <= 1e-6
+            z = np.where(bad, 1e-6, z)
+            inv_z = 1.0 / z
+            r = (p[:, :2] * inv_z[:, None] - x) * fsw[:, None]
+            r[bad] = 1e3
+            rs.append(r)
+            if jacobian:
+                # d p / d(rho, omega) for T exp(d) is R_v R [I, -[X]x]; then the pinhole's derivative.
+                dp = np.empty((len(X), 3, 6))
+                dp[:, :, :3] = RvR
+                dp[:, :, 3:] = -(RvR @ Xh)
+                J = np.empty((len(X), 2, 6))
+                J[:, 0] = dp[:, 0] * inv_z[:, None] - dp[:, 2] * (p[:, 0] * inv_z**2)[:, None]
+                J[:, 1] = dp[:, 1] * inv_z[:, None] - dp[:, 2] * (p[:, 1] * inv_z**2)[:, None]
+                Js.append(J * fsw[:, None, None])
+        r = np.concatenate(rs).reshape(-1)
+        return r, (np.concatenate(Js).reshape(-1, 6) if jacobian else None)
+
+
+def _retract(T: NDArray[np.float64], d: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``T`` moved by the small step ``d = (rho, omega)`` on the right (first order in rho: a retraction,
+    all Levenberg-Marquardt needs, and four times cheaper than the exact exponential)."""
+    U = np.eye(4)
+    U[:3, :3] = cv2.Rodrigues(np.ascontiguousarray(d[3:]))[0]
+    U[:3, 3] = d[:3]
+    return T @ U
 
 
 def refine_pose(
@@ -183,7 +191,7 @@ def refine_pose(
             except np.linalg.LinAlgError:
                 lam *= 10
                 continue
-            T_new = T @ se3.exp(d)
+            T_new = _retract(T, d)
             r_new, _ = prob.residuals(T_new)
             c_new = float(r_new @ r_new)
             if c_new < cost:

@@ -51,7 +51,7 @@ def marker_template(
     cells = d.markerSize + 2
     ss = 8  # supersampling of the template: edges at exact fractional positions
     m_hi = cells * px_per_cell * ss
-    margin = int(round(margin_cells * px_per_cell))
+    margin = round(margin_cells * px_per_cell)
     n = cells * px_per_cell + 2 * margin
     hi = np.full((n * ss, n * ss), 255, np.uint8)
     hi[margin * ss : margin * ss + m_hi, margin * ss : margin * ss + m_hi] = cv2.aruco.generateImageMarker(

@@ -71,7 +71,7 @@ def face_texture(dictionary: str, marker_id: int, marker_size_m: float, face_wid
     """
     d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
     m_px = (d.markerSize + 2) * _PX_PER_CELL
-    quiet = int(round((face_width_m - marker_size_m) / 2 / marker_size_m * m_px))
+    quiet = round((face_width_m - marker_size_m) / 2 / marker_size_m * m_px)
     tex = np.full((m_px + 2 * quiet, m_px + 2 * quiet), 255, np.uint8)
     tex[quiet : quiet + m_px, quiet : quiet + m_px] = cv2.aruco.generateImageMarker(d, int(marker_id), m_px)
     return tex
@@ -148,7 +148,7 @@ def _draw_polyline(img, camera: CameraModel, points_cam, radius_m: float, grey: 
     hi = np.zeros((ph * S, pw * S), np.uint8)
     shift = 4
     pts = np.round(((px - [x0, y0] + 0.5) * S - 0.5) * (1 << shift)).astype(np.int32)
-    thick = max(1, int(round(width_px * S)))
+    thick = max(1, round(width_px * S))
     cv2.polylines(hi, [pts.reshape(-1, 1, 2)], False, 255, thick, cv2.LINE_AA, shift)
     alpha = cv2.resize(hi.astype(np.float32) / 255.0, (pw, ph), interpolation=cv2.INTER_AREA).astype(float)
     _composite(img, np.full(alpha.shape, float(grey)), alpha, x0, y0)
@@ -203,8 +203,8 @@ def render_image(
         k = np.zeros((L, L), np.float32)
         c = L // 2
         d = np.array([np.cos(style.motion_angle_rad), np.sin(style.motion_angle_rad)]) * style.motion_blur_px / 2
-        cv2.line(k, (int(round(c - d[0] * 16)), int(round(c - d[1] * 16))),
-                 (int(round(c + d[0] * 16)), int(round(c + d[1] * 16))), 1.0, 1, cv2.LINE_AA, 4)  # fmt: skip
+        cv2.line(k, (round((c - d[0]) * 16), round((c - d[1]) * 16)),
+                 (round((c + d[0]) * 16), round((c + d[1]) * 16)), 1.0, 1, cv2.LINE_AA, 4)  # fmt: skip
         img = cv2.filter2D(img, -1, k / k.sum())
     if style.blur_sigma_px > 0:
         img = cv2.GaussianBlur(img, (0, 0), style.blur_sigma_px)
