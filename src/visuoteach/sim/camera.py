@@ -188,6 +188,13 @@ class SimCamera:
             else:
                 self.cell.advance_to(max(self.next_due(), now) + self.config.latency_s)
 
+    def poll(self) -> StereoFrame | None:
+        """The next stereo pair delivered by now, or None; never advances the cell (for control loops,
+        which advance it themselves through the clock)."""
+        if self._streaming and self._pending and self._pending[0].t_delivery <= self.cell.t + 1e-9:
+            return self.read()
+        return None
+
     def close(self) -> None:
         """Stop exposing and free the renderer."""
         self.stop()
