@@ -14,8 +14,8 @@ def test_em_matches_sklearn_from_same_start(rng):
     X = np.vstack([rng.normal(m, s, (200, 3)) for m, s in ((0, 1), (4, 0.5), (-3, 0.8))])
     X[:, 0] = np.sort(X[:, 0])  # a time-like first dimension, as em's time-based start assumes
     W = np.ones((1, len(X)))
-    w0, m0, c0, _ = em(X, W, 3, max_iter=1, tol=np.inf)  # the parameters after one step
-    w, m, c, lse = em(X, W, 3, tol=1e-12, max_iter=2000)
+    w0, m0, c0, _ = em(X, W, 3, reg_covar=1e-4, max_iter=1, tol=np.inf)  # the parameters after one step
+    w, m, c, lse = em(X, W, 3, reg_covar=1e-4, tol=1e-12, max_iter=2000)
     sk = GaussianMixture(
         3,
         reg_covar=1e-4,

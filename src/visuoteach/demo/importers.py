@@ -22,6 +22,7 @@ __all__ = ["load_dvrk_needle_insertion", "load_robottasks"]
 def load_robottasks(
     task: str | Path = "openbox",
     *,
+    root: Path | None = None,
     position_scale: float = 0.01,
     dt_s: float = 0.01,
 ) -> list[Demonstration]:
@@ -32,6 +33,8 @@ def load_robottasks(
     task : str or path
         A task name in ``robottasks_6dof/pos_ori`` (``"openbox"``, ``"bottle2shelf"``) or a ``.npy`` path
         holding an array ``(n_demos, n_steps, 7)`` of ``[px, py, pz, qw, qx, qy, qz]``.
+    root : path, optional
+        The set's folder (``data_dir("robottasks_6dof")`` when omitted).
     position_scale : float
         Metres per unit of the stored positions. The set stores rescaled positions ("values of tens");
         0.01 (centimetres) puts them in a plausible Panda workspace (0.4-0.5 m forward), an assumption,
@@ -47,7 +50,7 @@ def load_robottasks(
     """
     path = Path(task)
     if path.suffix != ".npy":
-        path = data_dir("robottasks_6dof") / "pos_ori" / f"{task}.npy"
+        path = (Path(root) if root is not None else data_dir("robottasks_6dof")) / "pos_ori" / f"{task}.npy"
     if not path.is_file():
         raise DataNotFoundError(f"robottasks: {path} not found")
     a = np.load(path)

@@ -386,12 +386,13 @@ def read_recording(path: str | Path):
                 raise RecordingError(f"recording {path}: /metadata is not JSON ({exc})") from exc
         elif topic == TOOL_EVENT_TOPIC:
             m = ts.deserialize_cdr(data, TOOL_EVENT_TYPE)
-            events.append(ToolEvent(m.stamp.sec + m.stamp.nanosec * 1e-9, m.tool, "closed" if m.state else "open"))
+            t_ev = (m.stamp.sec * 1_000_000_000 + m.stamp.nanosec) / 1e9
+            events.append(ToolEvent(t_ev, m.tool, "closed" if m.state else "open"))
         elif topic.startswith("/tools/") and topic.endswith("/pose") and schema == _POSE_TYPE:
             m = ts.deserialize_cdr(data, _POSE_TYPE)
             p, q = m.pose.position, m.pose.orientation
             v = np.array([p.x, p.y, p.z, q.x, q.y, q.z, q.w])
-            t = m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
+            t = (m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec) / 1e9
             tool = topic[len("/tools/") : -len("/pose")]
             if not np.all(np.isfinite(v)):
                 raise RecordingError(f"recording {path}: NaN pose for tool {tool!r} at t={t:.6f} s")

@@ -5,8 +5,12 @@ as scikit-learn does, means the same for seconds, metres and radians) and the pa
 back to the original units. It starts from a time-based initialisation: the samples are split into K
 equal bins of the first dimension (the phase) and each bin gives a component, the usual start for
 trajectory GMMs (Calinon's pbdlib), deterministic and close to the optimum. The number of components K
-maximises the mean held-out log-likelihood per sample over folds that keep each demonstration whole
-(``GroupKFold``): sample-wise folds leak a demonstration into its own test set and pick the largest K.
+is chosen on the mean held-out log-likelihood per sample over folds that keep each demonstration whole
+(``GroupKFold``; sample-wise folds leak a demonstration into its own test set and pick the largest K),
+taking the smallest K whose score is within ``k_tolerance`` (0.01 per sample) of the best: components
+that do not raise the held-out likelihood are only cost. (The one-standard-error rule was tried and
+rejected: with 9 demonstrations in 5 folds the standard error is large, it picked K = 3 instead of 5 on
+RoboTasks ``openbox`` and raised the leave-one-out RMSE from 25 to 37 mm.)
 
 The EM is written here rather than taken from :class:`sklearn.mixture.GaussianMixture` because the
 cross-validation needs 5 folds x 10 values of K per tool and primitive: scikit-learn fits one model at a
@@ -71,6 +75,8 @@ class GMMFit:
         The K tried.
     cv_scores : ndarray, shape (len(k_values),)
         Mean held-out log-likelihood per sample (in standardised units) for each K.
+    cv_se : ndarray, shape (len(k_values),)
+        Its standard error over the folds.
     n_folds : int
         Folds used.
     """
@@ -80,6 +86,7 @@ class GMMFit:
     k_values: NDArray[np.int64]
     cv_scores: NDArray[np.float64]
     n_folds: int
+    cv_se: NDArray[np.float64] | None = None
 
 
 def time_based_init(Z: NDArray[np.float64], W: NDArray[np.float64], k: int) -> NDArray[np.float64]:
@@ -137,7 +144,7 @@ def em(
     W: NDArray[np.float64],
     k: int,
     *,
-    reg_covar: float = 1e-4,
+    reg_covar: float = 1e-2,
     max_iter: int = 100,
     tol: float = 1e-3,
     resp: NDArray[np.float64] | None = None,
@@ -201,10 +208,11 @@ def fit_gmm(
     *,
     k_values: Iterable[int] = range(1, 11),
     n_folds: int = 5,
-    reg_covar: float = 1e-4,
+    reg_covar: float = 1e-2,
     max_iter: int = 100,
     tol: float = 1e-3,
     k_patience: int | None = None,
+    k_tolerance: float = 0.01,
 ) -> GMMFit:
     """Fit a GMM, choosing K by cross-validation with folds grouped by demonstration.
 
@@ -219,9 +227,15 @@ def fit_gmm(
     n_folds : int
         Folds (at most the number of demonstrations).
     reg_covar : float
-        Added to the diagonal of every covariance, in standardised units (variance 1 per dimension).
+        Added to the diagonal of every covariance, in standardised units (variance 1 per dimension): the
+        default 0.01 floors each component's spread at 10 % of the feature's overall standard deviation.
+        With few demonstrations a component sees only a few trajectories and would otherwise be
+        confident in the directions they happen not to vary in; measured on RoboTasks ``openbox``
+        (9 demos, leave-one-out), 1e-3 gives 35 mm held-out RMSE, 1e-2 gives 25 mm.
     max_iter, tol
         EM stopping rule (:func:`em`).
+    k_tolerance : float
+        Take the smallest K whose mean held-out log-likelihood per sample is within this of the best.
     k_patience : int, optional
         Stop trying larger K once the score has not improved for this many K in a row (untried K score
         -inf); None tries every K.
@@ -250,21 +264,26 @@ def fit_gmm(
     for f, (train, _) in enumerate(folds):
         W[f, train] = 1.0
     scores = np.full(len(ks), -np.inf)
+    ses = np.zeros(len(ks))
     stats = _Stats(Z)
     with threadpool_limits(1):
         for i, k in enumerate(ks):
             if k > W.sum(axis=1).min() / 2:
                 continue
             *_, lse = em(Z, W, int(k), reg_covar=reg_covar, max_iter=max_iter, tol=tol, stats=stats)
-            scores[i] = float(np.mean([np.mean(lse[f, W[f] == 0]) for f in range(len(folds))]))
+            per_fold = [np.mean(lse[f, W[f] == 0]) for f in range(len(folds))]
+            scores[i] = float(np.mean(per_fold))
+            ses[i] = float(np.std(per_fold) / np.sqrt(len(folds)))
             best = int(np.argmax(scores[: i + 1]))
             if k_patience is not None and i - best >= k_patience:
                 break
         if not np.any(np.isfinite(scores)):
             raise InvalidInputError(f"fit_gmm: no K in {ks.tolist()} can be fitted to {len(X)} samples")
-        k = int(ks[int(np.argmax(scores))])
+        # The smallest K within k_tolerance of the best score.
+        best = int(np.argmax(scores))
+        k = int(ks[int(np.flatnonzero(scores >= scores[best] - k_tolerance)[0])])
         weights, means, cov, _ = em(
             Z, np.ones((1, len(Z))), k, reg_covar=reg_covar, max_iter=max_iter, tol=tol, stats=stats
         )
     gmm = GMM(weights=weights[0], means=means[0] * sd + mu, covariances=cov[0] * np.outer(sd, sd)[None])
-    return GMMFit(gmm, k, ks, scores, len(folds))
+    return GMMFit(gmm, k, ks, scores, len(folds), ses)

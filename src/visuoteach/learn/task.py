@@ -246,7 +246,7 @@ def fit_task(
     *,
     k_values: Sequence[int] = range(1, 11),
     n_folds: int = 5,
-    reg_covar: float = 1e-4,
+    reg_covar: float = 1e-2,
     n_reference: int = 200,
     thresholds: SpeedThresholds = DEFAULT_THRESHOLDS,
     transition: float = 0.05,
