@@ -51,7 +51,7 @@ def test_save_and_read_back(tmp_path, rng):
 
 def test_validation():
     t = np.array([0.0, 0.1, 0.1])
-    with pytest.raises(InvalidInputError, match="d.mcap: tool 'A': times must be finite and strictly increasing"):
+    with pytest.raises(InvalidInputError, match=r"d\.mcap: tool 'A': times must be finite and strictly increasing"):
         Demonstration({"A": t}, {"A": np.broadcast_to(np.eye(4), (3, 4, 4))}, source="d.mcap")
     with pytest.raises(InvalidInputError, match="unknown tool 'C'"):
         Demonstration(

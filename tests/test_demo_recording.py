@@ -93,6 +93,7 @@ def test_crash_without_close_still_loads(tmp_path, rng):
     rec._writer.storage.bio.flush()
     demo = read_recording(tmp_path / "d2")
     assert demo.truncated and 70 <= len(demo.times["A"]) < 100
+    rec._writer.storage.bio.close()  # what the dead process's exit would have done
 
 
 def test_bad_input(tmp_path, rng):
