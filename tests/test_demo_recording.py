@@ -111,3 +111,26 @@ def test_bad_input(tmp_path, rng):
         Recorder(tmp_path / "n", tools=["A"])
     with pytest.raises(FileNotFoundError, match="nope"):
         read_recording(tmp_path / "nope")
+
+
+def test_nan_pose_in_file_is_reported(tmp_path):
+    # The Recorder refuses NaN poses; a file written by another tool may still hold one.
+    from visuoteach.demo.recording import typestore
+
+    rec = Recorder(tmp_path / "nan", tools=["A"])
+    rec.write_pose(ToolPose(0.0, "A", np.eye(4), "detected"))
+    ts = typestore()
+    T = ts.types
+    msg = T["geometry_msgs/msg/PoseStamped"](
+        header=T["std_msgs/msg/Header"](
+            stamp=T["builtin_interfaces/msg/Time"](sec=0, nanosec=500_000_000), frame_id="cam"
+        ),
+        pose=T["geometry_msgs/msg/Pose"](
+            position=T["geometry_msgs/msg/Point"](x=float("nan"), y=0.0, z=0.0),
+            orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+        ),
+    )
+    rec._writer.write(rec._pose_conn["A"], 500_000_000, ts.serialize_cdr(msg, "geometry_msgs/msg/PoseStamped"))
+    rec.close()
+    with pytest.raises(RecordingError, match=r"nan: NaN pose for tool 'A' at t=0\.500000 s"):
+        read_recording(tmp_path / "nan")

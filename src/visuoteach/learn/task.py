@@ -252,7 +252,7 @@ def fit_task(
     transition: float = 0.05,
     static_translation_m: float = 0.002,
     static_rotation_rad: float = 0.02,
-    progress: Callable[[str], None] | None = None,
+    progress: Callable[[int, int, str], None] | None = None,
 ) -> TaskModel:
     """Learn a task model from demonstrations (the steps in the module docstring).
 
@@ -269,7 +269,7 @@ def fit_task(
     static_translation_m, static_rotation_rad
         Static-tool tolerances (:func:`~visuoteach.demo.frames.object_centric`).
     progress : callable, optional
-        Called with a short description after each fitted stream (for progress bars).
+        ``progress(done, total, description)`` after each fitted stream (for progress bars).
 
     Raises
     ------
@@ -293,6 +293,7 @@ def fit_task(
     grs = [grasps(d, s) for d, s in zip(demos, segs, strict=True)]
     s_ref = np.linspace(0.0, 1.0, n_reference)
     prims = []
+    done = 0
     for p in range(len(segs[0])):
         seg0 = segs[0][p]
         raw = [
@@ -339,7 +340,8 @@ def fit_task(
                 demos=[(ph[tool], f[tool]) for ph, f in zip(phases, feats, strict=True)],
             )
             if progress is not None:
-                progress(f"primitive {p + 1}, {tool}: K={fit.k}")
+                done += 1
+                progress(done, len(segs[0]) * len(tools), f"primitive {p + 1}, {tool}: K={fit.k}")
         tools_for_speed = [t for t in moving if t != demos[0].task_frame] or [
             t for t in tools if t != demos[0].task_frame
         ]

@@ -1,0 +1,70 @@
+"""Figures of a task model: per primitive, the demonstrations, the GMR mean with its variance tube and
+the speed ratio along the phase (the paper's figure of motion primitives), as PNG files."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from visuoteach.learn.task import PrimitiveModel, TaskModel
+
+__all__ = ["plot_primitive", "plot_task"]
+
+_AXES = ("x", "y", "z")
+_COLOURS = ("tab:red", "tab:green", "tab:blue")
+
+
+def plot_primitive(prim: PrimitiveModel, path: str | Path, *, n_sigma: float = 2.0) -> Path:
+    """One PNG: a column per tool; rows: position (mm), rotation vector (deg, display only), speed ratio.
+
+    Demonstrations are thin lines (DTW-aligned phase), the GMR mean a thick line, the tube the mean
+    +- ``n_sigma`` standard deviations of each coordinate.
+    """
+    tools = list(prim.streams)
+    fig, axes = plt.subplots(3, len(tools), figsize=(4.2 * len(tools), 8.0), squeeze=False, sharex=True)
+    for col, tool in enumerate(tools):
+        st = prim.streams[tool]
+        sd = np.sqrt(np.maximum(np.diagonal(st.cov, axis1=1, axis2=2), 0.0))
+        for row, (sl, scale, unit) in enumerate(((slice(0, 3), 1e3, "mm"), (slice(3, 6), np.degrees(1.0), "deg"))):
+            ax = axes[row, col]
+            for j, c in zip(range(sl.start, sl.stop), _COLOURS, strict=True):
+                for s_i, x_i in st.demos:
+                    ax.plot(s_i, x_i[:, j] * scale, color=c, lw=0.5, alpha=0.35)
+                m = st.mean[:, j] * scale
+                ax.fill_between(
+                    st.s, m - n_sigma * sd[:, j] * scale, m + n_sigma * sd[:, j] * scale, color=c, alpha=0.2
+                )
+                ax.plot(st.s, m, color=c, lw=2.0, label=("" if row == 0 else "r") + _AXES[j - sl.start])
+            what = "position" if row == 0 else "rotation vector about R0"
+            ax.set_ylabel(f"{what} ({unit})")
+            ax.legend(loc="best", fontsize=7)
+        title = f"{tool}: {st.subject} in {st.frame}" + (" (static)" if st.static else f", K={st.k}")
+        axes[0, col].set_title(title, fontsize=9)
+        ax = axes[2, col]
+        sched = st.schedule or prim.schedule
+        ax.step(sched.s, sched.ratio, where="mid", color="0.5", lw=1.0, label="ratio")
+        ax.plot(sched.s, sched.ratio_smooth, color="k", lw=1.5, label="smoothed")
+        ax.plot(prim.schedule.s, prim.schedule.ratio_smooth, color="tab:purple", lw=1.0, ls="--", label="lock-step")
+        ax.set_ylim(0.3, 2.2)
+        ax.set_yticks([0.5, 1.0, 2.0])
+        ax.set_ylabel("sampling-rate ratio r")
+        ax.set_xlabel("phase s")
+        ax.legend(loc="best", fontsize=7)
+    fig.suptitle(f"primitive {prim.index + 1}: {prim.label}  (demonstrated {prim.demo_duration_s:.2f} s)", fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def plot_task(model: TaskModel, out_dir: str | Path) -> list[Path]:
+    """``primitive_<i>.png`` for each primitive in ``out_dir`` (created); returns the paths."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    return [plot_primitive(p, out / f"primitive_{p.index + 1}.png") for p in model.primitives]
