@@ -22,8 +22,15 @@ from visuoteach.cli._app import app, console
 @click.option("--k-max", default=10, show_default=True, help="Largest number of GMM components tried.")
 @click.option("--folds", default=5, show_default=True, help="Cross-validation folds (grouped by demonstration).")
 @click.option("--reg", default=1e-2, show_default=True, help="GMM covariance regularisation (standardised units).")
+@click.option("--full-scan", is_flag=True, help="Try every K up to --k-max (default: stop after 3 K without gain).")
 def learn(
-    demos: tuple[Path, ...], output: Path, annotations: tuple[Path, ...], k_max: int, folds: int, reg: float
+    demos: tuple[Path, ...],
+    output: Path,
+    annotations: tuple[Path, ...],
+    k_max: int,
+    folds: int,
+    reg: float,
+    full_scan: bool,
 ) -> None:
     """Learn a task model from recorded demonstrations (rosbag2/MCAP recordings)."""
     from visuoteach.demo import read_annotations, read_recording
@@ -48,7 +55,14 @@ def learn(
         def progress(done: int, total: int, what: str) -> None:
             bar.update(job, completed=done, total=total, description=what)
 
-        model = fit_task(loaded, k_values=range(1, k_max + 1), n_folds=folds, reg_covar=reg, progress=progress)
+        model = fit_task(
+            loaded,
+            k_values=range(1, k_max + 1),
+            n_folds=folds,
+            reg_covar=reg,
+            k_patience=None if full_scan else 3,
+            progress=progress,
+        )
     model.save(output)
     for p in model.primitives:
         ks = ", ".join(f"{t} K={s.k}" + (" static" if s.static else "") for t, s in p.streams.items())

@@ -124,7 +124,13 @@ class Demonstration:
 
     def pose_at(self, tool: str, t: float | NDArray[np.float64]) -> NDArray[np.float64]:
         """Pose of ``tool`` at time(s) ``t`` (slerp + lerp, ends held), shape ``(4, 4)`` or ``(m, 4, 4)``."""
-        out = se3.resample(self.times[tool], np.asarray(self.poses[tool]), t)
+        times, T = self.times[tool], np.asarray(self.poses[tool])
+        q = np.atleast_1d(np.asarray(t, dtype=float))
+        i = np.clip(np.searchsorted(times, q), 0, len(times) - 1)
+        if np.array_equal(times[i], q):  # sampled on this tool's own clock: no interpolation needed
+            out = T[i].copy()
+        else:
+            out = se3.resample(times, T, q)
         return out[0] if np.ndim(t) == 0 else out
 
     # -- construction ----------------------------------------------------------------------------------

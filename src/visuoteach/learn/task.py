@@ -247,6 +247,7 @@ def fit_task(
     k_values: Sequence[int] = range(1, 11),
     n_folds: int = 5,
     reg_covar: float = 1e-2,
+    k_patience: int | None = 3,
     n_reference: int = 200,
     thresholds: SpeedThresholds = DEFAULT_THRESHOLDS,
     transition: float = 0.05,
@@ -260,8 +261,11 @@ def fit_task(
     ----------
     demos : sequence of Demonstration
         At least two, with the same tools.
-    k_values, n_folds, reg_covar
-        GMM components tried, cross-validation folds, regularisation (:func:`~visuoteach.learn.gmm.fit_gmm`).
+    k_values, n_folds, reg_covar, k_patience
+        GMM components tried, cross-validation folds, regularisation, early stop of the scan over K
+        (:func:`~visuoteach.learn.gmm.fit_gmm`): by default the scan stops once three successive K have
+        not beaten the best held-out score (on the synthetic sewing task it picks the same K as the full
+        scan in half the time); None scans every K.
     n_reference : int
         Uniform phases at which the reference is stored.
     thresholds, transition
@@ -303,7 +307,10 @@ def fit_task(
             for d, s, g in zip(demos, segs, grs, strict=True)
         ]
         static = {tool: all(r[tool].static for r in raw) for tool in tools}
-        streams = [object_centric(d, s[p], g[p], static=static) for d, s, g in zip(demos, segs, grs, strict=True)]
+        streams = [
+            r if all(r[t].static == static[t] for t in tools) else object_centric(d, s[p], g[p], static=static)
+            for r, d, s, g in zip(raw, demos, segs, grs, strict=True)
+        ]
         charts = {tool: TangentChart.about_mean(np.concatenate([st[tool].T for st in streams])) for tool in tools}
         feats = [{tool: charts[tool].to_features(st[tool].T) for tool in tools} for st in streams]
         moving = [tool for tool in tools if not static[tool]]
@@ -315,7 +322,12 @@ def fit_task(
             where = f"primitive {p + 1} ({seg0.label}), tool {tool!r}"
             try:
                 fit = fit_gmm(
-                    X, groups, k_values=[1] if static[tool] else k_values, n_folds=n_folds, reg_covar=reg_covar
+                    X,
+                    groups,
+                    k_values=[1] if static[tool] else k_values,
+                    n_folds=n_folds,
+                    reg_covar=reg_covar,
+                    k_patience=k_patience,
                 )
             except InvalidInputError as exc:
                 raise InvalidInputError(f"{where}: {exc}") from exc

@@ -1,0 +1,129 @@
+"""Learning benchmarks: fitting a 5-primitive sewing task with K chosen by grouped CV, and one GMR query.
+
+Run: ``PYTHONPATH=src python benchmarks/learning.py [--quick]``. Prints medians and ratios measured in the
+same process.
+
+1. A synthetic sewing task (``visuoteach.demo.synthetic``): 5 demonstrations x 5 primitives x about 300
+   samples, tools A, B and the mandrel. ``fit_task`` with K in 1..10 and 5 grouped folds, whole
+   pipeline (segmentation, frames, DTW, GMMs, GMR, schedule) and the GMM selection alone. Baselines doing
+   the same GMM fits (same samples, same folds, K 1..10, refit on all): the ``gmr`` library
+   (``GMM.from_samples``, k-means++ start) and scikit-learn's ``GaussianMixture`` (k-means start).
+2. GMR for one time step (mean and 6x6 covariance): ``GMR.query`` against ``gmr``'s
+   ``condition(...).to_mvn()`` and its ``predict`` (mean only).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+from gmr import GMM as GmrGMM
+from sklearn.mixture import GaussianMixture
+from sklearn.model_selection import GroupKFold
+from threadpoolctl import threadpool_limits
+
+from _timing import median_time_s, report
+from visuoteach.demo.synthetic import sewing_demos
+from visuoteach.learn import GMR, fit_gmm, fit_task
+
+
+def _stream_data(model):
+    """The GMM inputs of every moving stream: X = [s, features], groups = demo index."""
+    out = []
+    for p in model.primitives:
+        for st in p.streams.values():
+            if st.static:
+                continue
+            X = np.vstack([np.column_stack([s, x]) for s, x in st.demos])
+            g = np.concatenate([np.full(len(s), i) for i, (s, _) in enumerate(st.demos)])
+            out.append((X, g))
+    return out
+
+
+def _cv_with(fit_score, X, g, ks=range(1, 11), n_folds=5):
+    mu, sd = X.mean(axis=0), np.maximum(X.std(axis=0), 1e-9)
+    Z = (X - mu) / sd
+    folds = list(GroupKFold(n_splits=n_folds).split(Z, groups=g))
+    scores = [np.mean([fit_score(Z[tr], Z[te], k) for tr, te in folds]) for k in ks]
+    k = list(ks)[int(np.argmax(scores))]
+    fit_score(Z, Z[:10], k)
+    return k
+
+
+def _gmr_fit_score(train, test, k):
+    g = GmrGMM(n_components=k, random_state=0).from_samples(train, init_params="kmeans++", n_iter=100)
+    g.covariances = g.covariances + 1e-2 * np.eye(train.shape[1])  # the same regularisation, after EM
+    return float(np.mean(np.log(np.maximum(g.to_probability_density(test), 1e-300))))
+
+
+def _sk_fit_score(train, test, k):
+    m = GaussianMixture(k, covariance_type="full", reg_covar=1e-2, tol=1e-3, max_iter=100, random_state=0)
+    return float(m.fit(train).score(test))
+
+
+def main(quick: bool = False) -> None:
+    demos = sewing_demos(5, seed=0, n_per_primitive=300)
+    n = [len(d.times["A"]) for d in demos]
+    print(f"sewing task: 5 demos x 5 primitives, {np.mean(n) / 5:.0f} samples per primitive per demo on average")
+    with threadpool_limits(1):
+        model = fit_task(demos, k_patience=None)
+        repeat = 1 if quick else 3
+        full = median_time_s(lambda: fit_task(demos, k_patience=None), repeat=repeat)
+        early = median_time_s(lambda: fit_task(demos), repeat=repeat)
+        same_k = [s.k for p in fit_task(demos).primitives for s in p.streams.values()] == [
+            s.k for p in model.primitives for s in p.streams.values()
+        ]
+        data = _stream_data(model)
+        print(f"moving streams (primitive x tool) fitted with K 1..10: {len(data)}")
+
+        def gmm_only():
+            return [fit_gmm(X, g) for X, g in data]
+
+        ours_gmm = median_time_s(gmm_only, repeat=repeat)
+        print(f"fit_task, whole pipeline, full scan K 1..10            median {full:.2f} s")
+        print(f"fit_task, default early stop (k_patience=3)            median {early:.2f} s   same K: {same_k}")
+        print(f"GMM selection alone (all streams, K 1..10 x 5 folds)  median {ours_gmm:.2f} s")
+        sub = data if not quick else data[:2]
+        t0 = time.perf_counter()
+        for X, g in sub:
+            _cv_with(_sk_fit_score, X, g)
+        sk = (time.perf_counter() - t0) * len(data) / len(sub)
+        t0 = time.perf_counter()
+        for X, g in sub:
+            _cv_with(_gmr_fit_score, X, g)
+        gm = (time.perf_counter() - t0) * len(data) / len(sub)
+        tag = "" if not quick else f" (measured on {len(sub)} of {len(data)} streams, scaled)"
+        print(f"scikit-learn GaussianMixture, same fits{tag}: {sk:.2f} s   ratio x{sk / ours_gmm:.1f}")
+        print(f"gmr library GMM.from_samples, same fits{tag}:  {gm:.2f} s   ratio x{gm / ours_gmm:.1f}")
+
+        # 2. One GMR step.
+        st = max((s for p in model.primitives for s in p.streams.values()), key=lambda s: s.k)
+        gmm = st.gmm
+        ours = GMR(gmm)
+        oracle = GmrGMM(gmm.n_components, priors=gmm.weights, means=gmm.means, covariances=gmm.covariances)
+        x = np.array([0.37])
+        print(f"GMR one step, K = {gmm.n_components}, 6 outputs:")
+        report(
+            "GMR.query (mean + 6x6 cov)",
+            median_time_s(lambda: ours.query(0.37), repeat=200, number=50),
+            median_time_s(lambda: oracle.condition([0], x).to_mvn(), repeat=30, number=5),
+            "gmr condition().to_mvn()",
+        )
+        report(
+            "GMR.query (mean + 6x6 cov)",
+            median_time_s(lambda: ours.query(0.37), repeat=200, number=50),
+            median_time_s(lambda: oracle.predict([0], x[None]), repeat=30, number=5),
+            "gmr predict (mean only)",
+        )
+        s_grid = np.linspace(0, 1, 1000)
+        report(
+            "GMR.predict, 1000 steps batched",
+            median_time_s(lambda: ours.predict(s_grid), repeat=20),
+            median_time_s(lambda: oracle.predict([0], s_grid[:, None]), repeat=5),
+            "gmr predict, 1000 steps",
+        )
+
+
+if __name__ == "__main__":
+    main(quick="--quick" in sys.argv)
