@@ -2,8 +2,10 @@
 filter, PBVS look-and-move and the multi-robot executor."""
 
 from visuoteach.control.driver import Clock, JointLimitError, RobotDriver, RobotState, UnreachableError
+from visuoteach.control.executor import ABORT_REASONS, ExecutionResult, Executor, PrimitiveOutcome, SafetyConfig, Trace
 from visuoteach.control.kalman import PAPER_Q, PAPER_R, DualRateKalman, noise_from_mm_rad
 from visuoteach.control.pbvs import PBVS, ServoLimits, open_loop_estimate, target_tool_poses
+from visuoteach.control.reference import PrimitiveReference, TaskReference, ToolTrack, time_warp
 from visuoteach.control.registration import (
     NoiseEstimate,
     PoseSource,
@@ -18,19 +20,28 @@ from visuoteach.control.registration import (
 )
 
 __all__ = [
+    "ABORT_REASONS",
     "PAPER_Q",
     "PAPER_R",
     "PBVS",
     "Clock",
     "DualRateKalman",
+    "ExecutionResult",
+    "Executor",
     "JointLimitError",
     "NoiseEstimate",
     "PoseSource",
+    "PrimitiveOutcome",
+    "PrimitiveReference",
     "RegistrationFileError",
     "RobotDriver",
     "RobotRegistration",
     "RobotState",
+    "SafetyConfig",
     "ServoLimits",
+    "TaskReference",
+    "ToolTrack",
+    "Trace",
     "UnreachableError",
     "estimate_measurement_noise",
     "load_registration",
@@ -41,4 +52,5 @@ __all__ = [
     "run_noise_experiment",
     "save_registration",
     "target_tool_poses",
+    "time_warp",
 ]

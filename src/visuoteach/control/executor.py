@@ -1,0 +1,562 @@
+"""The multi-robot executor: runs a task's primitives in order, every robot under PBVS, with safety checks.
+
+Per primitive, all robots run one loop at the robot rate (``dt_s``) on the shared :class:`Clock`:
+
+1. **jaws** at the start (closes before opens, each followed by ``jaw_wait_s``), so at a handover both
+   jaws are closed before the giver's opens;
+2. **approach**: servo to each track's first pose (the reference clock waits) until every robot is within
+   ``approach_tol_m`` / ``approach_tol_rad`` or ``approach_timeout_s`` passes;
+3. **track**: the reference clock runs, scaled by the primitive's speed schedule; every robot follows its
+   own track (static tracks hold);
+4. **settle** on the last poses until within ``settle_tol_m`` or ``settle_timeout_s``;
+5. **jaws** at the end. The next primitive starts when every robot is done (synchronised boundaries).
+
+Each tick, per robot: read the state, predict its :class:`DualRateKalman` with its kinematic tool pose,
+fuse the vision poses delivered since the last tick, and command the flange from :class:`PBVS` (without
+servoing, the estimate is the registration's ``T_cam_base @ T_base_tool``: the paper's open-loop
+baseline). Safety checks, each aborting the primitive with a named reason (:data:`ABORT_REASONS`):
+
+* ``joint_limit``: a joint within ``joint_margin_rad`` of its limit, or the driver refusing a command;
+* ``unreachable``: the driver's inverse kinematics cannot reach a command;
+* ``workspace``: a commanded tool position outside the robot's box (its base frame);
+* ``speed_limit``: the tool moving faster than ``max_tool_speed_m_s`` (from successive states);
+* ``vision_watchdog``: no fresh pose of a servoed tool for ``watchdog_frames`` camera periods makes
+  every robot hold (the reference clock stops); fresh poses resume it; a hold longer than
+  ``watchdog_timeout_s`` aborts;
+* ``divergence``: a robot's servo error stays more than ``divergence_m`` above its smallest value in the
+  current phase for ``divergence_s``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from visuoteach.control.driver import Clock, JointLimitError, RobotDriver, UnreachableError
+from visuoteach.control.kalman import DualRateKalman
+from visuoteach.control.pbvs import PBVS, ServoLimits
+from visuoteach.control.reference import PrimitiveReference, TaskReference, ToolTrack
+from visuoteach.control.registration import PoseSourceLike, as_poll
+from visuoteach.errors import InvalidInputError
+from visuoteach.geometry import se3
+
+__all__ = [
+    "ABORT_REASONS",
+    "ExecutionResult",
+    "Executor",
+    "PrimitiveOutcome",
+    "SafetyConfig",
+    "Trace",
+]
+
+ABORT_REASONS = ("joint_limit", "unreachable", "workspace", "speed_limit", "vision_watchdog", "divergence")
+
+FrameLike = ArrayLike | Callable[[], ArrayLike]
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """Thresholds of the executor's safety checks (see the module docstring).
+
+    Attributes
+    ----------
+    joint_margin_rad : float
+        Abort when a joint comes this close to a limit (rad; prismatic joints in m).
+    workspace_m : dict of str to ndarray, shape (2, 3)
+        Per robot, the box ``[[x_min, y_min, z_min], [x_max, y_max, z_max]]`` (m, robot base frame) the
+        commanded tool position must stay in; robots not listed are unchecked.
+    max_tool_speed_m_s : float
+        Abort when the tool (by the robot's kinematics) moves faster.
+    watchdog_frames : int
+        Hold after this many camera periods without a fresh pose of a servoed tool.
+    camera_period_s : float
+    watchdog_timeout_s : float
+        Abort when a hold lasts longer (s).
+    divergence_m, divergence_s : float
+        Abort when the servo error stays this much above its minimum in the phase for this long.
+    """
+
+    joint_margin_rad: float = 0.02
+    workspace_m: Mapping[str, NDArray[np.float64]] = field(default_factory=dict)
+    max_tool_speed_m_s: float = 0.25
+    watchdog_frames: int = 5
+    camera_period_s: float = 1.0 / 30.0
+    watchdog_timeout_s: float = 2.0
+    divergence_m: float = 0.01
+    divergence_s: float = 0.3
+
+    @property
+    def watchdog_window_s(self) -> float:
+        """Time without a fresh pose after which the robots hold (s)."""
+        return self.watchdog_frames * self.camera_period_s
+
+
+@dataclass(frozen=True)
+class PrimitiveOutcome:
+    """How one primitive went.
+
+    Attributes
+    ----------
+    name : str
+    ok : bool
+    reason : str or None
+        The abort reason (one of :data:`ABORT_REASONS`), None when ok.
+    detail : str
+        A sentence on what happened (empty when ok).
+    robot : str or None
+        The robot whose check fired.
+    t_start, t_end : float
+        Clock times (s).
+    hold_s : float
+        Time spent holding for vision (s).
+    final_error_m, final_error_rad : dict of str to float
+        Per robot, the servo error (estimate to reference) at the end; NaN for a static track.
+    max_tracking_error_m : dict of str to float
+        Per robot, the largest servo error while tracking.
+    n_frames : dict of str to int
+        Per robot, vision poses fused.
+    settled : bool
+        Whether every robot came within the settle tolerance.
+    """
+
+    name: str
+    ok: bool
+    reason: str | None
+    detail: str
+    robot: str | None
+    t_start: float
+    t_end: float
+    hold_s: float
+    final_error_m: dict[str, float]
+    final_error_rad: dict[str, float]
+    max_tracking_error_m: dict[str, float]
+    n_frames: dict[str, int]
+    settled: bool
+
+    @property
+    def duration_s(self) -> float:
+        """Wall (clock) duration of the primitive (s)."""
+        return self.t_end - self.t_start
+
+
+@dataclass(frozen=True)
+class Trace:
+    """What one robot did, one sample per tick.
+
+    Attributes
+    ----------
+    t : ndarray, shape (n,)
+    T_base_tool : ndarray, shape (n, 4, 4)
+        By the robot's kinematics.
+    T_cam_tool : ndarray, shape (n, 4, 4)
+        The estimate the servo used.
+    T_cam_target : ndarray, shape (n, 4, 4)
+        The reference (camera frame); while holding, the reference where it paused (for a static track,
+        the estimated pose when the hold began).
+    primitive : ndarray of int, shape (n,)
+        Index of the primitive.
+    """
+
+    t: NDArray[np.float64]
+    T_base_tool: NDArray[np.float64]
+    T_cam_tool: NDArray[np.float64]
+    T_cam_target: NDArray[np.float64]
+    primitive: NDArray[np.int64]
+
+
+@dataclass(frozen=True)
+class ExecutionResult:
+    """Outcome of :meth:`Executor.run`: per primitive outcomes, per robot traces, jaw commands issued."""
+
+    outcomes: tuple[PrimitiveOutcome, ...]
+    traces: dict[str, Trace]
+    jaw_events: tuple[tuple[float, str, str], ...]
+
+    @property
+    def ok(self) -> bool:
+        """Whether every primitive of the task ran and succeeded."""
+        return all(o.ok for o in self.outcomes)
+
+
+class _Abort(Exception):
+    def __init__(self, reason: str, robot: str | None, detail: str):
+        super().__init__(detail)
+        self.reason, self.robot, self.detail = reason, robot, detail
+
+
+class _Robot:
+    """Per-robot loop state."""
+
+    def __init__(self, name: str, driver: RobotDriver, tool: str, T_cam_base: NDArray, limits: ServoLimits, kf_args):
+        self.name, self.driver, self.tool = name, driver, tool
+        self.T_cam_base = se3.as_pose(T_cam_base, f"T_cam_base of robot {name}")
+        self.T_ee_tool = np.asarray(driver.T_ee_tool, dtype=float)
+        self.limits_q = np.asarray(driver.joint_limits, dtype=float)
+        self.kf = DualRateKalman(*kf_args[:2], **kf_args[2])
+        self.pbvs = PBVS(self.T_ee_tool, limits)
+        self.T_bt = np.eye(4)
+        self.p_prev: NDArray | None = None
+        self.last_fresh = -math.inf
+        self.n_frames = 0
+        self.log: list[tuple] = []
+
+
+class Executor:
+    """Runs a :class:`TaskReference` on several robots (see the module docstring).
+
+    Parameters
+    ----------
+    robots : dict of str to RobotDriver
+    clock : Clock
+    source : PoseSource or callable
+        Vision's tool poses.
+    tools : dict of str to str
+        Robot name to its tool's name in the vision records.
+    T_cam_base : dict of str to ndarray, shape (4, 4)
+        The registration of each robot.
+    servo : bool
+        Close the loop on vision; False replays open loop through the registration.
+    dt_s : float
+        Control period (s).
+    limits : ServoLimits or dict of str to ServoLimits, optional
+    safety : SafetyConfig, optional
+    Q, R : ndarray, shape (6, 6), optional
+        The filters' noise (the paper's by default); ``kalman_kwargs`` go to :class:`DualRateKalman`.
+    approach_tol_m, approach_tol_rad, approach_timeout_s, settle_tol_m, settle_timeout_s, jaw_wait_s
+        Phase tolerances and times (m, rad, s).
+    """
+
+    def __init__(
+        self,
+        robots: Mapping[str, RobotDriver],
+        clock: Clock,
+        source: PoseSourceLike,
+        *,
+        tools: Mapping[str, str],
+        T_cam_base: Mapping[str, ArrayLike],
+        servo: bool = True,
+        dt_s: float = 1e-3,
+        limits: ServoLimits | Mapping[str, ServoLimits] | None = None,
+        safety: SafetyConfig | None = None,
+        Q: ArrayLike | None = None,
+        R: ArrayLike | None = None,
+        kalman_kwargs: Mapping[str, object] | None = None,
+        approach_tol_m: float = 1e-3,
+        approach_tol_rad: float = 0.01,
+        approach_timeout_s: float = 3.0,
+        settle_tol_m: float = 0.5e-3,
+        settle_timeout_s: float = 1.0,
+        jaw_wait_s: float = 0.2,
+    ) -> None:
+        missing = [r for r in robots if r not in tools or r not in T_cam_base]
+        if missing:
+            raise InvalidInputError(f"Executor: robots {missing} need a tool name and a T_cam_base")
+        if not dt_s > 0:
+            raise InvalidInputError("Executor: dt_s must be positive")
+        self.clock, self.poll, self.servo, self.dt = clock, as_poll(source), bool(servo), float(dt_s)
+        self.safety = safety or SafetyConfig()
+        kf_args = (Q, R, dict(kalman_kwargs or {}))
+        self.robots: dict[str, _Robot] = {}
+        for name, drv in robots.items():
+            lim = limits.get(name) if isinstance(limits, Mapping) else limits
+            self.robots[name] = _Robot(name, drv, tools[name], T_cam_base[name], lim or ServoLimits(), kf_args)
+        self._by_tool = {r.tool: r for r in self.robots.values()}
+        self.approach_tol = (approach_tol_m, approach_tol_rad)
+        self.approach_timeout_s, self.settle_tol_m, self.settle_timeout_s = (
+            approach_timeout_s, settle_tol_m, settle_timeout_s,
+        )  # fmt: skip
+        self.jaw_wait_s = jaw_wait_s
+        self._jaw_events: list[tuple[float, str, str]] = []
+        self._started = False
+        self._k_prim = 0
+
+    # -- public ------------------------------------------------------------------------------------
+    def run(
+        self,
+        task: TaskReference,
+        *,
+        frames: Mapping[str, FrameLike] | None = None,
+        grasps: Mapping[str, ArrayLike] | None = None,
+        on_primitive: Callable[[PrimitiveOutcome], None] | None = None,
+        stop_on_abort: bool = True,
+    ) -> ExecutionResult:
+        """Run the task's primitives in order (``visuoteach reproduce``): one call.
+
+        Parameters
+        ----------
+        task : TaskReference
+        frames : dict of str to ndarray (4, 4) or callable returning one
+            ``T_cam_frame`` of each named task frame (e.g. ``"slot"``); a callable is evaluated at the
+            start of each primitive (so a re-detected mandrel or the next slot is picked up).
+        grasps : dict of str to ndarray (4, 4)
+            Per robot, ``T_tool_obj`` for tracks whose target is a grasped object.
+        on_primitive : callable, optional
+            Called with each outcome as it completes (progress display).
+        stop_on_abort : bool
+            Stop at the first failed primitive (the others are not run).
+        """
+        outcomes = []
+        for k, prim in enumerate(task.primitives):
+            self._k_prim = k
+            out = self.run_primitive(prim, frames=frames, grasps=grasps)
+            outcomes.append(out)
+            if on_primitive is not None:
+                on_primitive(out)
+            if not out.ok and stop_on_abort:
+                break
+        return ExecutionResult(tuple(outcomes), self.traces(), tuple(self._jaw_events))
+
+    def traces(self) -> dict[str, Trace]:
+        """Per robot, everything logged so far."""
+        out = {}
+        for name, r in self.robots.items():
+            if not r.log:
+                z = np.empty((0, 4, 4))
+                out[name] = Trace(np.empty(0), z, z, z, np.empty(0, dtype=np.int64))
+                continue
+            t, Tb, Tc, Tg, k = zip(*r.log, strict=True)
+            out[name] = Trace(np.array(t), np.stack(Tb), np.stack(Tc), np.stack(Tg), np.array(k, dtype=np.int64))
+        return out
+
+    def run_primitive(
+        self,
+        prim: PrimitiveReference,
+        *,
+        frames: Mapping[str, FrameLike] | None = None,
+        grasps: Mapping[str, ArrayLike] | None = None,
+    ) -> PrimitiveOutcome:
+        """Run one primitive; see :meth:`run`."""
+        plan = self._plan(prim, frames or {}, grasps or {})
+        t_start = self.clock.now()
+        state = {"hold_s": 0.0, "max_err": dict.fromkeys(plan, 0.0), "settled": False}
+        for r in self.robots.values():
+            r.n_frames = 0
+        try:
+            if not self._started:
+                self._start()
+            self._jaws(prim, "jaw_start", plan, state)
+            self._phase("approach", plan, state, self.approach_timeout_s)
+            self._phase("track", plan, state, None)
+            state["settled"] = self._phase("settle", plan, state, self.settle_timeout_s)
+            self._jaws(prim, "jaw_end", plan, state)
+        except _Abort as a:
+            # Leave every robot where it is.
+            for r in self.robots.values():
+                self._command_safely(r, r.pbvs.hold(r.T_bt))
+            return self._outcome(prim, plan, state, t_start, a)
+        return self._outcome(prim, plan, state, t_start, None)
+
+    # -- planning ----------------------------------------------------------------------------------
+    def _plan(self, prim: PrimitiveReference, frames, grasps) -> dict[str, dict]:
+        plan = {}
+        for tr in prim.tracks:
+            if tr.robot not in self.robots:
+                raise InvalidInputError(f"primitive {prim.name!r}: no robot {tr.robot!r} in the executor")
+            plan[tr.robot] = self._plan_track(prim, tr, frames, grasps)
+        return plan
+
+    def _plan_track(self, prim: PrimitiveReference, tr: ToolTrack, frames, grasps) -> dict:
+        where = f"primitive {prim.name!r}, robot {tr.robot!r}"
+        if tr.frame == "cam":
+            T_cam_frame = np.eye(4)
+        elif tr.frame in frames:
+            f = frames[tr.frame]
+            T_cam_frame = se3.as_pose(f() if callable(f) else f, f"{where}: frame {tr.frame!r}")
+        else:
+            raise InvalidInputError(f"{where}: no pose given for its frame {tr.frame!r}")
+        T = tr.T_frame_target
+        if tr.target != "tool":
+            if tr.robot not in grasps:
+                raise InvalidInputError(f"{where}: target {tr.target!r} needs the grasp T_tool_obj of the robot")
+            T = T @ se3.inv(se3.as_pose(grasps[tr.robot], f"{where}: grasp"))
+        tau = prim.executed_times(tr.times_s)
+        grid = np.arange(0.0, tau[-1] + 0.5 * self.dt, self.dt)
+        poses = np.broadcast_to(T[0], (len(grid), 4, 4)).copy() if len(tau) == 1 else se3.resample(tau, T, grid)
+        return {"track": tr, "T_cam_frame": T_cam_frame, "poses": poses, "T_hold": None, "target": None}
+
+    # -- the loop ----------------------------------------------------------------------------------
+    def _start(self) -> None:
+        t = self.clock.now()
+        for r in self.robots.values():
+            r.T_bt = r.driver.state().T_base_ee @ r.T_ee_tool
+            r.kf.predict(t, r.T_bt)
+            r.kf.reset(r.T_cam_base @ r.T_bt)
+            r.last_fresh = t
+            r.p_prev = r.T_bt[:3, 3].copy()
+        self._started = True
+
+    def _jaws(self, prim: PrimitiveReference, which: str, plan, state) -> None:
+        cmds = [(tr.robot, getattr(tr, which)) for tr in prim.tracks if getattr(tr, which) is not None]
+        for want in ("closed", "open"):
+            todo = [rb for rb, j in cmds if j == want]
+            if not todo:
+                continue
+            for rb in todo:
+                self.robots[rb].driver.set_jaw(want == "closed")
+                self._jaw_events.append((self.clock.now(), rb, want))
+            self._phase("dwell", plan, state, self.jaw_wait_s)
+
+    def _phase(self, phase: str, plan, state, timeout_s: float | None) -> bool:
+        """Tick until the phase's goal is met (True) or its timeout passes (False)."""
+        sf, dt = self.safety, self.dt
+        t0 = self.clock.now()
+        k_ref = 0
+        n_ref = max((len(p["poses"]) for p in plan.values() if not p["track"].static), default=1)
+        holding_since: float | None = None
+        err_min = dict.fromkeys(plan, math.inf)
+        above_since: dict[str, float | None] = dict.fromkeys(plan, None)
+        for p in plan.values():
+            p["T_hold"] = None
+        while True:
+            t = self.clock.now() + dt
+            self.clock.sleep_until(t)
+            self._sense(t)
+            # Vision watchdog: every robot holds while a servoed tool has no fresh pose.
+            if self.servo:
+                stale = [
+                    n
+                    for n in plan
+                    if not plan[n]["track"].static and t - self.robots[n].last_fresh > sf.watchdog_window_s
+                ]
+                if stale and holding_since is None:
+                    holding_since = t
+                    for n in plan:
+                        plan[n]["T_hold"] = self.robots[n].pbvs.hold(self.robots[n].T_bt)
+                elif not stale and holding_since is not None:
+                    state["hold_s"] += t - holding_since
+                    holding_since = None
+                    for n in plan:
+                        plan[n]["T_hold"] = None
+                        self.robots[n].pbvs.reset()
+                        err_min[n], above_since[n] = math.inf, None
+                if holding_since is not None and t - holding_since > sf.watchdog_timeout_s:
+                    state["hold_s"] += t - holding_since
+                    gap_s = t - holding_since + sf.watchdog_window_s
+                    tool = self.robots[stale[0]].tool
+                    raise _Abort("vision_watchdog", stale[0], f"no fresh pose of tool {tool!r} for {gap_s:.2f} s")
+            idx = 0 if phase == "approach" else (n_ref - 1 if phase in ("settle", "dwell") else min(k_ref, n_ref - 1))
+            done = True
+            for n, p in plan.items():
+                r = self.robots[n]
+                tr: ToolTrack = p["track"]
+                if phase == "dwell" or p["T_hold"] is not None or tr.static:
+                    if p["T_hold"] is None:
+                        p["T_hold"] = r.pbvs.hold(r.T_bt)
+                    if p["target"] is None:  # a static track's target: where it is when it starts holding
+                        p["target"] = r.kf.T_cam_tool if self.servo else r.T_cam_base @ r.T_bt
+                    self._command(r, p["T_hold"])
+                    r.log.append((t, r.T_bt, r.kf.T_cam_tool, p["target"], self._k_prim))
+                    continue
+                est = r.kf.T_cam_tool if self.servo else r.T_cam_base @ r.T_bt
+                T_ref = p["poses"][min(idx, len(p["poses"]) - 1)]
+                cmd = r.pbvs.step(dt, est, p["T_cam_frame"], T_ref, r.T_bt)
+                self._command(r, cmd)
+                e_m, e_rad = r.pbvs.error_m, r.pbvs.error_rad
+                p["target"] = p["T_cam_frame"] @ T_ref
+                r.log.append((t, r.T_bt, est, p["target"], self._k_prim))
+                if phase == "track":
+                    state["max_err"][n] = max(state["max_err"][n], e_m)
+                # Divergence: the error stays well above the best it reached in this phase.
+                err_min[n] = min(err_min[n], e_m)
+                if e_m > err_min[n] + sf.divergence_m:
+                    above_since[n] = t if above_since[n] is None else above_since[n]
+                    if t - above_since[n] >= sf.divergence_s:
+                        raise _Abort(
+                            "divergence", n,
+                            f"servo error {e_m * 1e3:.1f} mm, {(e_m - err_min[n]) * 1e3:.1f} mm above its minimum "
+                            f"for {t - above_since[n]:.2f} s",
+                        )  # fmt: skip
+                else:
+                    above_since[n] = None
+                if phase == "approach":
+                    done &= e_m < self.approach_tol[0] and e_rad < self.approach_tol[1]
+                elif phase == "settle":
+                    done &= e_m < self.settle_tol_m
+            if holding_since is None:
+                k_ref += 1
+            if phase == "track":
+                if k_ref >= n_ref:
+                    return True
+            elif phase == "dwell":
+                if holding_since is None and t - t0 >= timeout_s - 1e-12:
+                    return True
+            elif done and holding_since is None:
+                return True
+            if timeout_s is not None and phase != "dwell" and t - t0 >= timeout_s and holding_since is None:
+                return False
+
+    def _sense(self, t: float) -> None:
+        sf = self.safety
+        for r in self.robots.values():
+            st = r.driver.state()
+            q = np.asarray(st.q, dtype=float)
+            lo, hi = r.limits_q[:, 0] + sf.joint_margin_rad, r.limits_q[:, 1] - sf.joint_margin_rad
+            bad = np.flatnonzero((q < lo) | (q > hi))
+            if len(bad):
+                j = int(bad[0])
+                raise _Abort(
+                    "joint_limit", r.name,
+                    f"robot {r.name}: joint {j + 1} at {q[j]:.4f} is within {sf.joint_margin_rad} of its limits "
+                    f"[{r.limits_q[j, 0]:.4f}, {r.limits_q[j, 1]:.4f}]",
+                )  # fmt: skip
+            r.T_bt = st.T_base_ee @ r.T_ee_tool
+            p = r.T_bt[:3, 3]
+            if r.p_prev is not None:
+                v = float(np.linalg.norm(p - r.p_prev)) / self.dt
+                if v > sf.max_tool_speed_m_s:
+                    raise _Abort(
+                        "speed_limit", r.name,
+                        f"robot {r.name}: tool moving at {v:.3f} m/s, limit {sf.max_tool_speed_m_s} m/s",
+                    )  # fmt: skip
+            r.p_prev = p.copy()
+            r.kf.predict(t, r.T_bt)
+        for pose in self.poll():
+            r = self._by_tool.get(pose.tool)
+            if r is not None and self.servo and pose.ok and r.kf.update_tool_pose(pose):
+                r.last_fresh = t
+                r.n_frames += 1
+
+    def _command(self, r: _Robot, T_base_ee: NDArray[np.float64]) -> None:
+        box = self.safety.workspace_m.get(r.name)
+        if box is not None:
+            p = (T_base_ee @ r.T_ee_tool)[:3, 3]
+            box = np.asarray(box, dtype=float)
+            if np.any(p < box[0]) or np.any(p > box[1]):
+                raise _Abort(
+                    "workspace", r.name,
+                    f"robot {r.name}: commanded tool position {np.round(p, 4).tolist()} m leaves its workspace box",
+                )  # fmt: skip
+        try:
+            r.driver.command_flange(T_base_ee)
+        except JointLimitError as e:
+            raise _Abort("joint_limit", r.name, str(e)) from e
+        except UnreachableError as e:
+            raise _Abort("unreachable", r.name, str(e)) from e
+
+    def _command_safely(self, r: _Robot, T_base_ee: NDArray[np.float64]) -> None:
+        try:
+            r.driver.command_flange(T_base_ee)
+        except (JointLimitError, UnreachableError):
+            pass  # holding where the robot already is; nothing better to do after an abort
+
+    def _outcome(self, prim, plan, state, t_start, abort: _Abort | None) -> PrimitiveOutcome:
+        nan = float("nan")
+        return PrimitiveOutcome(
+            name=prim.name,
+            ok=abort is None,
+            reason=None if abort is None else abort.reason,
+            detail="" if abort is None else abort.detail,
+            robot=None if abort is None else abort.robot,
+            t_start=t_start,
+            t_end=self.clock.now(),
+            hold_s=state["hold_s"],
+            final_error_m={n: nan if plan[n]["track"].static else self.robots[n].pbvs.error_m for n in plan},
+            final_error_rad={n: nan if plan[n]["track"].static else self.robots[n].pbvs.error_rad for n in plan},
+            max_tracking_error_m=dict(state["max_err"]),
+            n_frames={n: self.robots[n].n_frames for n in plan},
+            settled=bool(state["settled"]),
+        )

@@ -1,0 +1,259 @@
+"""The multi-robot executor on the fake cell: primitives, jaws, speed schedule, and every safety check."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from control_fakes import FakeCamera, make_cell
+from visuoteach.control import noise_from_mm_rad
+from visuoteach.control.executor import ABORT_REASONS, Executor, SafetyConfig
+from visuoteach.control.pbvs import ServoLimits
+from visuoteach.control.reference import PrimitiveReference, TaskReference, ToolTrack, time_warp
+from visuoteach.errors import InvalidInputError
+from visuoteach.geometry import se3
+
+R_CAM = noise_from_mm_rad(0.04, 1e-6)
+
+
+def _cell(seed=0, names=("A",), **kw):
+    return make_cell(seed, names=names, camera=FakeCamera(noise_m=0.2e-3, noise_rad=1e-3, seed=seed + 3, **kw))
+
+
+def _executor(cell, **kw):
+    names = list(cell.arms)
+    return Executor(
+        cell.arms, cell, cell,
+        tools={n: f"tool_{n}" for n in names}, T_cam_base=dict(cell.T_cam_base), R=R_CAM, **kw,
+    )  # fmt: skip
+
+
+def _line(duration_s=1.5, length_m=0.03, n=31, direction=(1.0, 0.0, 0.0)):
+    """Tool poses along a line in the task frame, from its origin, with a small turn."""
+    s = np.linspace(0.0, 1.0, n)
+    d = np.asarray(direction) / np.linalg.norm(direction)
+    T = se3.from_rotvec(s[:, None] * [0.0, 0.0, 0.1], s[:, None] * length_m * d)
+    return s * duration_s, T
+
+
+def _true_errors(cell, result, robot):
+    """True tool pose vs the reference, per logged tick (the cell is replayed from the trace's kinematics)."""
+    tr = result.traces[robot]
+    arm = cell.arms[robot]
+    T_true = np.stack(
+        [
+            cell.T_cam_base[robot]
+            @ arm.truth.fk(arm.inverse_kinematics(Tb @ se3.inv(arm.T_ee_tool)))
+            @ arm.truth.T_ee_tool
+            for Tb in tr.T_base_tool
+        ]
+    )
+    return tr.t, se3.translation_distance(T_true, tr.T_cam_target)
+
+
+def test_time_warp_of_the_speed_schedule():
+    t = np.linspace(0.0, 2.0, 11)
+    np.testing.assert_allclose(time_warp(t, np.array([0.0]), np.array([2.0])), t / 2.0)
+    # r(t) = 1 + t on [0, 1]: tau(1) = ln 2.
+    tau = time_warp(np.array([0.0, 1.0, 2.0]), np.array([0.0, 1.0]), np.array([1.0, 2.0]))
+    np.testing.assert_allclose(tau, [0.0, np.log(2.0), np.log(2.0) + 0.5], rtol=1e-12)
+    with pytest.raises(InvalidInputError, match="positive"):
+        PrimitiveReference("p", (), np.array([0.0]), np.array([0.0]))
+
+
+def test_reference_records_validate():
+    t, T = _line()
+    with pytest.raises(InvalidInputError, match="strictly increasing"):
+        ToolTrack("A", t[::-1], T)
+    with pytest.raises(InvalidInputError, match="jaw_end"):
+        ToolTrack("A", t, T, jaw_end="shut")
+    with pytest.raises(InvalidInputError, match="more than one track"):
+        PrimitiveReference("p", (ToolTrack("A", t, T), ToolTrack("A", t, T)))
+
+
+def test_two_robots_primitives_jaws_and_synchronisation():
+    cell = _cell(1, names=("A", "B"))
+    ex = _executor(cell)
+    T_cam_slot = cell.true_T_cam_tool("tool_A") @ se3.make(None, [0.0, 0.0, 0.01])
+    T_cam_B0 = cell.true_T_cam_tool("tool_B")
+    T_tool_needle = se3.from_rotvec([0.0, 0.3, 0.0], [0.0, 0.0, 0.02])
+    t, T = _line(1.5)
+    tB, TB = _line(1.0, 0.02, direction=(0.0, 1.0, 0.0))
+    task = TaskReference((
+        PrimitiveReference("reach", (
+            ToolTrack("A", t, T, frame="slot", jaw_end="closed"),
+            ToolTrack("B", np.array([0.0]), T_cam_B0[None], static=True, jaw_start="closed"),
+        )),
+        PrimitiveReference("pass", (
+            ToolTrack("A", np.array([0.0]), T[-1:], frame="slot", static=True),
+            ToolTrack("B", tB, (T_cam_B0 @ TB) @ T_tool_needle, target="needle", jaw_end="open"),
+        )),
+    ))  # fmt: skip
+    seen = []
+    res = ex.run(task, frames={"slot": lambda: T_cam_slot}, grasps={"B": T_tool_needle}, on_primitive=seen.append)
+    assert res.ok and [o.name for o in res.outcomes] == ["reach", "pass"] and seen == list(res.outcomes)
+    o1, o2 = res.outcomes
+    assert o2.t_start >= o1.t_end  # synchronised: the second starts when both finished the first
+    assert o1.settled and o2.settled
+    assert o1.final_error_m["A"] < 0.5e-3 and np.isnan(o1.final_error_m["B"])
+    assert o1.n_frames["A"] > 30
+    # Jaws: B closes at the start of "reach", A closes at its end, B opens at the end of "pass".
+    assert [(r, j) for _, r, j in res.jaw_events] == [("B", "closed"), ("A", "closed"), ("B", "open")]
+    assert cell.arms["A"].jaw_closed and not cell.arms["B"].jaw_closed
+    # The true tool follows the reference while tracking.
+    tA, eA = _true_errors(cell, res, "A")
+    track_A = (tA > o1.t_start + 0.6) & (tA < o1.t_end)
+    assert eA[track_A].mean() < 0.6e-3
+    # The static robot held still during "reach".
+    trB = res.traces["B"]
+    held = trB.T_base_tool[trB.primitive == 0]
+    assert se3.translation_distance(held, held[0]).max() < 1e-9
+    # B's tool went where the needle reference puts it.
+    tB_, eB = _true_errors(cell, res, "B")
+    assert eB[tB_ > o2.t_end - 0.2].mean() < 0.6e-3
+
+
+def test_speed_schedule_shortens_the_tracking():
+    durations = {}
+    for ratio in (1.0, 2.0):
+        cell = _cell(2)
+        ex = _executor(cell)
+        t, T = _line(2.0)
+        prim = PrimitiveReference(
+            "p", (ToolTrack("A", t, T, frame="slot"),), speed_times_s=np.array([0.0]), speed_ratio=np.array([ratio])
+        )
+        T_cam_slot = cell.true_T_cam_tool("tool_A")
+        res = ex.run(TaskReference((prim,)), frames={"slot": T_cam_slot})
+        assert res.ok
+        durations[ratio] = res.outcomes[0].duration_s
+    # Twice the sampling rate halves the 2 s of tracking; approach and settle are about the same.
+    assert durations[1.0] - durations[2.0] == pytest.approx(1.0, abs=0.15)
+
+
+def test_watchdog_holds_through_a_dropout_and_resumes():
+    cell = _cell(3)
+    t0 = cell.now()
+    cell.camera.dropouts.append((t0 + 0.8, t0 + 1.4))
+    ex = _executor(cell)
+    t, T = _line(2.0)
+    res = ex.run(TaskReference((PrimitiveReference("p", (ToolTrack("A", t, T, frame="slot"),)),)),
+                 frames={"slot": cell.true_T_cam_tool("tool_A")})  # fmt: skip
+    o = res.outcomes[0]
+    assert o.ok and o.settled
+    # Held from 5 frames (167 ms) after the last fresh pose until poses came back (+ latency).
+    assert o.hold_s == pytest.approx(0.6 - 5 / 30, abs=0.07)
+    tr = res.traces["A"]
+    mid = (tr.t > t0 + 0.8 + 0.1 + 5 / 30 + 0.02) & (tr.t < t0 + 1.4 + 0.1 - 0.02)
+    assert mid.sum() > 300
+    assert se3.translation_distance(tr.T_base_tool[mid], tr.T_base_tool[mid][0]).max() < 1e-9  # held still
+    assert o.final_error_m["A"] < 0.5e-3
+
+
+def _base_x_in_slot(cell):
+    """The robot's first (x) axis, expressed in the task frame of :func:`_fault_run`."""
+    arm = cell.arms["A"]
+    d_cam = (cell.T_cam_base["A"] @ arm.model.T_mount)[:3, 0]
+    return cell.true_T_cam_tool("tool_A")[:3, :3].T @ d_cam
+
+
+def _fault_run(cell, prim, **kw):
+    ex = _executor(cell, **kw)
+    return ex.run(TaskReference((prim, prim)), frames={"slot": cell.true_T_cam_tool("tool_A")})
+
+
+def test_watchdog_aborts_after_its_timeout():
+    cell = _cell(4)
+    cell.camera.dropouts.append((cell.now() + 0.5, 1e9))
+    t, T = _line(3.0)
+    res = _fault_run(
+        cell,
+        PrimitiveReference("p", (ToolTrack("A", t, T, frame="slot"),)),
+        safety=SafetyConfig(watchdog_timeout_s=0.5),
+    )
+    assert len(res.outcomes) == 1 and not res.ok  # stopped at the first failure
+    o = res.outcomes[0]
+    assert (o.reason, o.robot) == ("vision_watchdog", "A") and "tool_A" in o.detail
+    assert o.hold_s == pytest.approx(0.5, abs=0.01)
+
+
+def test_joint_limit_margin_fires():
+    cell = _cell(5)
+    arm = cell.arms["A"]
+    arm._limits[0, 1] = arm.q[0] + 0.02  # 2 cm of travel left on the first axis
+    t, T = _line(2.0, 0.05, direction=_base_x_in_slot(cell))
+    res = _fault_run(
+        cell,
+        PrimitiveReference("p", (ToolTrack("A", t, T, frame="slot"),)),
+        safety=SafetyConfig(joint_margin_rad=0.005),
+    )
+    o = res.outcomes[0]
+    assert o.reason == "joint_limit" and "joint 1" in o.detail
+    assert arm.q[0] <= arm._limits[0, 1] - 0.005 + 1e-3
+
+
+def test_workspace_box_fires():
+    cell = _cell(6)
+    arm = cell.arms["A"]
+    p0 = (arm.state().T_base_ee @ arm.T_ee_tool)[:3, 3]
+    box = np.stack([p0 - 0.015, p0 + 0.015])
+    t, T = _line(2.0, 0.05)
+    res = _fault_run(
+        cell,
+        PrimitiveReference("p", (ToolTrack("A", t, T, frame="slot"),)),
+        safety=SafetyConfig(workspace_m={"A": box}),
+    )
+    o = res.outcomes[0]
+    assert o.reason == "workspace" and o.robot == "A"
+    p_end = (arm.state().T_base_ee @ arm.T_ee_tool)[:3, 3]
+    assert np.all(p_end >= box[0]) and np.all(p_end <= box[1])  # the offending command was not sent
+
+
+def test_speed_limit_fires():
+    cell = _cell(7)
+    T_goal = se3.make(None, [0.06, 0.0, 0.0])
+    prim = PrimitiveReference("p", (ToolTrack("A", np.array([0.0]), T_goal[None], frame="slot"),))
+    res = _fault_run(
+        cell,
+        prim,
+        limits=ServoLimits(max_speed_m_s=0.5, max_accel_m_s2=20.0),
+        safety=SafetyConfig(max_tool_speed_m_s=0.2),
+    )
+    o = res.outcomes[0]
+    assert o.reason == "speed_limit" and "m/s" in o.detail
+
+
+def test_divergence_fires_on_a_reversed_axis():
+    """A wrongly configured axis (the robot moves -x when its model says +x) makes the servo push away."""
+    cell = _cell(8)
+    arm = cell.arms["A"]
+    arm.truth.q_scale = arm.truth.q_scale * np.array([-1.0, 1, 1, 1, 1, 1])
+    arm.truth.q_offset = arm.truth.q_offset + np.array([2 * arm.q[0], 0, 0, 0, 0, 0])  # same pose at the start
+    T_goal = se3.make(None, 0.008 * _base_x_in_slot(cell))
+    prim = PrimitiveReference("p", (ToolTrack("A", np.array([0.0]), T_goal[None], frame="slot"),))
+    res = _fault_run(cell, prim)
+    o = res.outcomes[0]
+    assert o.reason == "divergence" and "above its minimum" in o.detail
+    assert set(ABORT_REASONS) >= {"joint_limit", "workspace", "speed_limit", "vision_watchdog", "divergence"}
+
+
+def test_open_loop_replay_uses_no_vision():
+    cell = _cell(9)
+    cell.camera.dropouts.append((0.0, 1e9))  # blind: the open-loop replay does not care
+    ex = _executor(cell, servo=False)
+    t, T = _line(1.0)
+    res = ex.run(TaskReference((PrimitiveReference("p", (ToolTrack("A", t, T, frame="slot"),)),)),
+                 frames={"slot": cell.true_T_cam_tool("tool_A")})  # fmt: skip
+    o = res.outcomes[0]
+    assert o.ok and o.n_frames["A"] == 0 and o.hold_s == 0.0
+    _, e = _true_errors(cell, res, "A")
+    assert e[-1] > 1e-3  # the kinematic error stays in open loop
+
+
+def test_missing_frame_or_grasp_is_a_clear_error():
+    cell = _cell(10)
+    ex = _executor(cell)
+    t, T = _line()
+    with pytest.raises(InvalidInputError, match="frame 'slot'"):
+        ex.run(TaskReference((PrimitiveReference("p", (ToolTrack("A", t, T, frame="slot"),)),)))
+    with pytest.raises(InvalidInputError, match="grasp"):
+        ex.run(TaskReference((PrimitiveReference("p", (ToolTrack("A", t, T, target="needle"),)),)))
