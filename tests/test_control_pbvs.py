@@ -50,7 +50,7 @@ def _loop(cell, arm, T_cam_base, T_cam_frame, ref, duration_s, *, servo=True, li
                 kf.update_tool_pose(p)
         est = kf.T_cam_tool if servo else open_loop_estimate(T_cam_base, T_bt)
         T_ref = ref(t - t0)
-        cmd = pbvs.step(DT, est, T_cam_frame, T_ref, T_bt)
+        cmd = pbvs.step(DT, est, T_cam_frame @ T_ref, T_bt)
         arm.command_flange(cmd)
         out["t"][k] = t - t0
         out["true"][k] = cell.true_T_cam_tool("tool_A")

@@ -4,7 +4,7 @@ filter, PBVS look-and-move and the multi-robot executor."""
 from visuoteach.control.driver import Clock, JointLimitError, RobotDriver, RobotState, UnreachableError
 from visuoteach.control.executor import ABORT_REASONS, ExecutionResult, Executor, PrimitiveOutcome, SafetyConfig, Trace
 from visuoteach.control.kalman import PAPER_Q, PAPER_R, DualRateKalman, noise_from_mm_rad
-from visuoteach.control.pbvs import PBVS, ServoLimits, open_loop_estimate, target_tool_poses
+from visuoteach.control.pbvs import PBVS, ServoLimits, open_loop_estimate, reference_twists, target_tool_poses
 from visuoteach.control.reference import PrimitiveReference, TaskReference, ToolTrack, time_warp
 from visuoteach.control.registration import (
     NoiseEstimate,
@@ -47,6 +47,7 @@ __all__ = [
     "load_registration",
     "noise_from_mm_rad",
     "open_loop_estimate",
+    "reference_twists",
     "register_robot",
     "registration_poses",
     "run_noise_experiment",

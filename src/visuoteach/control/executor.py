@@ -38,7 +38,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from visuoteach.control.driver import Clock, JointLimitError, RobotDriver, UnreachableError
 from visuoteach.control.kalman import DualRateKalman
-from visuoteach.control.pbvs import PBVS, ServoLimits
+from visuoteach.control.pbvs import PBVS, ServoLimits, reference_twists
 from visuoteach.control.reference import PrimitiveReference, TaskReference, ToolTrack
 from visuoteach.control.registration import PoseSourceLike, as_poll
 from visuoteach.errors import InvalidInputError
@@ -56,6 +56,8 @@ __all__ = [
 ABORT_REASONS = ("joint_limit", "unreachable", "workspace", "speed_limit", "vision_watchdog", "divergence")
 
 FrameLike = ArrayLike | Callable[[], ArrayLike]
+
+_ZERO6 = np.zeros(6)
 
 
 @dataclass(frozen=True)
@@ -376,7 +378,9 @@ class Executor:
         tau = prim.executed_times(tr.times_s)
         grid = np.arange(0.0, tau[-1] + 0.5 * self.dt, self.dt)
         poses = np.broadcast_to(T[0], (len(grid), 4, 4)).copy() if len(tau) == 1 else se3.resample(tau, T, grid)
-        return {"track": tr, "T_cam_frame": T_cam_frame, "poses": poses, "T_hold": None, "target": None}
+        targets = T_cam_frame @ poses
+        twists = reference_twists(targets, self.dt)
+        return {"track": tr, "targets": targets, "twists": twists, "T_hold": None, "target": None}
 
     # -- the loop ----------------------------------------------------------------------------------
     def _start(self) -> None:
@@ -405,7 +409,7 @@ class Executor:
         sf, dt = self.safety, self.dt
         t0 = self.clock.now()
         k_ref = 0
-        n_ref = max((len(p["poses"]) for p in plan.values() if not p["track"].static), default=1)
+        n_ref = max((len(p["targets"]) for p in plan.values() if not p["track"].static), default=1)
         holding_since: float | None = None
         err_min = dict.fromkeys(plan, math.inf)
         above_since: dict[str, float | None] = dict.fromkeys(plan, None)
@@ -452,11 +456,12 @@ class Executor:
                     r.log.append((t, r.T_bt, r.kf.T_cam_tool, p["target"], self._k_prim))
                     continue
                 est = r.kf.T_cam_tool if self.servo else r.T_cam_base @ r.T_bt
-                T_ref = p["poses"][min(idx, len(p["poses"]) - 1)]
-                cmd = r.pbvs.step(dt, est, p["T_cam_frame"], T_ref, r.T_bt)
+                i = min(idx, len(p["targets"]) - 1)
+                T_target = p["targets"][i]
+                cmd = r.pbvs.step(dt, est, T_target, r.T_bt, p["twists"][i] if phase == "track" else _ZERO6)
                 self._command(r, cmd)
                 e_m, e_rad = r.pbvs.error_m, r.pbvs.error_rad
-                p["target"] = p["T_cam_frame"] @ T_ref
+                p["target"] = T_target
                 r.log.append((t, r.T_bt, est, p["target"], self._k_prim))
                 if phase == "track":
                     state["max_err"][n] = max(state["max_err"][n], e_m)

@@ -121,8 +121,13 @@ class DualRateKalman:
         self.compensate_latency = bool(compensate_latency)
         self.rejected = {"too_old": 0, "out_of_order": 0, "future": 0}
         self.n_updates = 0
-        self._T = np.eye(4)
-        self._P = self.R.copy()
+        # The estimate is kept as the offset O = T_cam_tool @ inv(T_base_tool) at the latest robot pose:
+        # predicting (T_est <- T_est @ inv(T_bt_prev) @ T_bt) then only records T_bt, and T_est = O @ T_bt.
+        # Likewise P = P_post + Q_rate (t - t_post) is evaluated when needed. Same filter, O(1) per tick.
+        self._O = np.eye(4)
+        self._T_pending: NDArray[np.float64] | None = None
+        self._P_post = self.R.copy()
+        self._t_post = -math.inf
         self._initialised = False
         self._t = -math.inf
         self._last_capture = -math.inf
@@ -141,13 +146,17 @@ class DualRateKalman:
 
     @property
     def T_cam_tool(self) -> NDArray[np.float64]:
-        """The current estimate of ``T_cam_tool``, shape (4, 4) (a copy)."""
-        return self._T.copy()
+        """The current estimate of ``T_cam_tool``, shape (4, 4) (a new array)."""
+        if self._h1 == self._h0:
+            return np.eye(4) if self._T_pending is None else self._T_pending.copy()
+        return self._O @ self._hT[self._h1 - 1]
 
     @property
     def P(self) -> NDArray[np.float64]:
-        """The error covariance, shape (6, 6) (m^2, rad^2; a copy)."""
-        return self._P.copy()
+        """The error covariance now, shape (6, 6) (m^2, rad^2; a new array)."""
+        if self._t_post == -math.inf:
+            return self._P_post.copy()
+        return self._P_post + self._Q_rate * (self._t - self._t_post)
 
     @property
     def t(self) -> float:
@@ -159,8 +168,13 @@ class DualRateKalman:
         T = np.asarray(T_cam_tool, dtype=float)
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):
             raise InvalidInputError("DualRateKalman.reset: T_cam_tool must be a finite 4x4 pose")
-        self._T = T.copy()
-        self._P = self.R.copy() if P is None else _check_cov(P, "P")
+        self._P_post = self.R.copy() if P is None else _check_cov(P, "P")
+        if self._h1 > self._h0:
+            self._O = T @ pose_inv(self._hT[self._h1 - 1])
+            self._t_post = self._t
+        else:
+            self._T_pending = T.copy()
+            self._t_post = -math.inf
         self._initialised = True
 
     # -- robot rate --------------------------------------------------------------------------------
@@ -176,15 +190,14 @@ class DualRateKalman:
         """
         if t < self._t:
             raise InvalidInputError(f"DualRateKalman.predict: time went back from {self._t:.6f} to {t:.6f} s")
-        if self._h1 > self._h0:
-            if self._initialised:
-                T_prev = self._hT[self._h1 - 1]
-                self._T = self._T @ (pose_inv(T_prev) @ T_base_tool)
-                self._P += self._Q_rate * (t - self._t)
-            if t == self._t:
-                self._h1 -= 1  # same instant: replace the entry
+        if self._h1 > self._h0 and t == self._t:
+            self._h1 -= 1  # same instant: replace the entry
         self._t = t
         self._push(t, T_base_tool)
+        if self._T_pending is not None:  # reset() before the first robot pose
+            self._O = self._T_pending @ pose_inv(T_base_tool)
+            self._T_pending = None
+            self._t_post = t
 
     def _push(self, t: float, T: NDArray[np.float64]) -> None:
         cap = len(self._ht)
@@ -259,23 +272,27 @@ class DualRateKalman:
         self._last_capture = t_capture
         self.n_updates += 1
         Rm = self.R if R is None else R
+        T_bt_now = self._hT[self._h1 - 1]
         if not self._initialised:
-            self._T = np.array(z, dtype=float)
-            self._P = np.array(Rm, dtype=float)
+            self._O = np.asarray(z, dtype=float) @ pose_inv(T_bt_now)
+            self._P_post = np.array(Rm, dtype=float)
+            self._t_post = self._t
             self._initialised = True
             return True
-        T = self._T
+        T = self._O @ T_bt_now
         y = np.empty(6)
         y[:3] = z[:3, 3] - T[:3, 3]
         y[3:] = rot_log(T[:3, :3].T @ z[:3, :3])
-        P = self._P
+        P = self._P_post + self._Q_rate * (self._t - self._t_post)
         # K = P (P + R)^-1; P and P + R are symmetric, so K^T = (P + R)^-1 P.
         K = np.linalg.solve(P + Rm, P).T
         dx = K @ y
         T[:3, 3] += dx[:3]
         T[:3, :3] = T[:3, :3] @ rot_exp(dx[3:])
+        self._O = T @ pose_inv(T_bt_now)
         P = (_EYE6 - K) @ P
-        self._P = 0.5 * (P + P.T)
+        self._P_post = 0.5 * (P + P.T)
+        self._t_post = self._t
         return True
 
     def update_tool_pose(self, pose: ToolPose, *, use_covariance: bool = False) -> bool:

@@ -29,11 +29,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from visuoteach.control._so3 import pose_inv, rot_exp, rot_log
+from visuoteach.control._so3 import pose_inv, rot_exp_rows, rot_log_rows
 from visuoteach.errors import InvalidInputError
 from visuoteach.geometry import se3
 
-__all__ = ["PBVS", "ServoLimits", "open_loop_estimate", "target_tool_poses"]
+__all__ = ["PBVS", "ServoLimits", "open_loop_estimate", "reference_twists", "target_tool_poses"]
 
 
 @dataclass(frozen=True)
@@ -85,9 +85,41 @@ def open_loop_estimate(T_cam_base: NDArray[np.float64], T_base_tool: NDArray[np.
     return T_cam_base @ T_base_tool
 
 
-def _clamp_norm(v: NDArray[np.float64], limit: float) -> NDArray[np.float64]:
-    n = math.sqrt(float(v @ v))
-    return v * (limit / n) if n > limit else v
+def _limit(
+    x: float, y: float, z: float, max_norm: float, px: float, py: float, pz: float, max_change: float
+) -> tuple[float, float, float]:
+    """Clamp the vector's norm to ``max_norm``, then its change from ``(px, py, pz)`` to ``max_change``."""
+    n = math.sqrt(x * x + y * y + z * z)
+    if n > max_norm:
+        k = max_norm / n
+        x, y, z = x * k, y * k, z * k
+    dx, dy, dz = x - px, y - py, z - pz
+    n = math.sqrt(dx * dx + dy * dy + dz * dz)
+    if n > max_change:
+        k = max_change / n
+        x, y, z = px + dx * k, py + dy * k, pz + dz * k
+    return x, y, z
+
+
+def reference_twists(T_cam_target: NDArray[np.float64], dt: float) -> NDArray[np.float64]:
+    """Velocity of a reference sampled every ``dt``, in its own frame: ``log`` of successive steps / dt.
+
+    Parameters
+    ----------
+    T_cam_target : ndarray, shape (n, 4, 4)
+    dt : float
+
+    Returns
+    -------
+    ndarray, shape (n, 6)
+        ``[v, omega]`` (m/s, rad/s); row k is the motion from sample k - 1 to k (row 0: zero).
+    """
+    out = np.zeros((len(T_cam_target), 6))
+    if len(T_cam_target) > 1:
+        D = se3.inv(T_cam_target[:-1]) @ T_cam_target[1:]
+        out[1:, :3] = D[:, :3, 3] / dt
+        out[1:, 3:] = se3.to_vec(D)[:, 3:] / dt
+    return out
 
 
 class PBVS:
@@ -103,20 +135,18 @@ class PBVS:
     ----------
     error : ndarray, shape (6,)
         The latest error ``[t, theta_u]`` of ``T_tool_tool*`` (m, rad; tool frame).
-    twist : ndarray, shape (6,)
-        The latest commanded tool velocity ``[v, omega]`` (m/s, rad/s; tool frame).
     """
 
     def __init__(self, T_ee_tool: ArrayLike, limits: ServoLimits | None = None):
         self.T_tool_ee = se3.inv(se3.as_pose(T_ee_tool, "T_ee_tool"))
         self.limits = limits or ServoLimits()
         self.error = np.zeros(6)
-        self.twist = np.zeros(6)
+        self._twist = (0.0,) * 6
         self._ref_prev: NDArray[np.float64] | None = None
 
     def reset(self) -> None:
         """Forget the velocity and the previous reference (start of a primitive, after a hold)."""
-        self.twist = np.zeros(6)
+        self._twist = (0.0,) * 6
         self._ref_prev = None
 
     @property
@@ -133,9 +163,9 @@ class PBVS:
         self,
         dt: float,
         T_cam_tool: NDArray[np.float64],
-        T_cam_frame: NDArray[np.float64],
-        T_frame_tool_star: NDArray[np.float64],
+        T_cam_target: NDArray[np.float64],
         T_base_tool: NDArray[np.float64],
+        twist_ref: NDArray[np.float64] | None = None,
     ) -> NDArray[np.float64]:
         """One servo tick: the flange command that moves the tool toward the reference.
 
@@ -145,41 +175,66 @@ class PBVS:
             Tick period (s).
         T_cam_tool : ndarray, shape (4, 4)
             The (filtered) tool pose now.
-        T_cam_frame : ndarray, shape (4, 4)
-            The task frame the reference is expressed in (identity for the camera frame).
-        T_frame_tool_star : ndarray, shape (4, 4)
-            The reference tool pose now, in the task frame.
+        T_cam_target : ndarray, shape (4, 4)
+            The reference tool pose now, ``T_cam_frame @ T_frame_tool*`` (see :meth:`target_in_cam`).
         T_base_tool : ndarray, shape (4, 4)
             The tool pose by the robot's own kinematics now.
+        twist_ref : ndarray, shape (6,), optional
+            The reference's velocity ``[v, omega]`` in its own (target) frame (m/s, rad/s), e.g. from
+            :func:`reference_twists`; by default taken from the previous call's target.
 
         Returns
         -------
         ndarray, shape (4, 4)
             ``T_base_ee`` set-point for the driver's ``command_flange``.
         """
+        # Scalar float arithmetic: a dozen numpy calls on 3-vectors cost more than the whole law.
         lim = self.limits
-        E = pose_inv(T_cam_tool) @ (T_cam_frame @ T_frame_tool_star)
-        R_E = E[:3, :3]
-        e = np.empty(6)
-        e[:3] = E[:3, 3]
-        e[3:] = rot_log(R_E)
-        self.error = e
-        v = lim.gain * e
-        if self._ref_prev is not None:
-            D = pose_inv(self._ref_prev) @ T_frame_tool_star
-            v[:3] += R_E @ (D[:3, 3] / dt)
-            v[3:] += R_E @ (rot_log(D[:3, :3]) / dt)
-        self._ref_prev = T_frame_tool_star
-        lin = _clamp_norm(v[:3], lim.max_speed_m_s)
-        ang = _clamp_norm(v[3:], lim.max_angular_speed_rad_s)
-        lin = self.twist[:3] + _clamp_norm(lin - self.twist[:3], lim.max_accel_m_s2 * dt)
-        ang = self.twist[3:] + _clamp_norm(ang - self.twist[3:], lim.max_angular_accel_rad_s2 * dt)
-        self.twist = np.concatenate([lin, ang])
-        step = np.empty((4, 4))
-        step[:3, :3] = rot_exp(ang * dt)
-        step[:3, 3] = lin * dt
-        step[3] = (0.0, 0.0, 0.0, 1.0)
-        return T_base_tool @ step @ self.T_tool_ee
+        g = lim.gain
+        E = (pose_inv(T_cam_tool) @ T_cam_target).tolist()
+        ex, ey, ez = E[0][3], E[1][3], E[2][3]
+        wx, wy, wz = rot_log_rows(E)
+        self.error = np.array([ex, ey, ez, wx, wy, wz])
+        vx, vy, vz, ox, oy, oz = g * ex, g * ey, g * ez, g * wx, g * wy, g * wz
+        if twist_ref is None and self._ref_prev is not None:
+            D = (pose_inv(self._ref_prev) @ T_cam_target).tolist()
+            rx, ry, rz = rot_log_rows(D)
+            f = [D[0][3] / dt, D[1][3] / dt, D[2][3] / dt, rx / dt, ry / dt, rz / dt]
+        elif twist_ref is not None:
+            f = [float(twist_ref[i]) for i in range(6)]
+        else:
+            f = None
+        self._ref_prev = T_cam_target
+        if f is not None:  # the reference's velocity, rotated from the target frame into the tool frame
+            r0, r1, r2 = E[0], E[1], E[2]
+            vx += r0[0] * f[0] + r0[1] * f[1] + r0[2] * f[2]
+            vy += r1[0] * f[0] + r1[1] * f[1] + r1[2] * f[2]
+            vz += r2[0] * f[0] + r2[1] * f[1] + r2[2] * f[2]
+            ox += r0[0] * f[3] + r0[1] * f[4] + r0[2] * f[5]
+            oy += r1[0] * f[3] + r1[1] * f[4] + r1[2] * f[5]
+            oz += r2[0] * f[3] + r2[1] * f[4] + r2[2] * f[5]
+        p = self._twist
+        vx, vy, vz = _limit(vx, vy, vz, lim.max_speed_m_s, p[0], p[1], p[2], lim.max_accel_m_s2 * dt)
+        ox, oy, oz = _limit(
+            ox, oy, oz, lim.max_angular_speed_rad_s, p[3], p[4], p[5], lim.max_angular_accel_rad_s2 * dt
+        )
+        self._twist = (vx, vy, vz, ox, oy, oz)
+        step = rot_exp_rows(ox * dt, oy * dt, oz * dt)
+        step[0].append(vx * dt)
+        step[1].append(vy * dt)
+        step[2].append(vz * dt)
+        step.append([0.0, 0.0, 0.0, 1.0])
+        return T_base_tool @ (np.array(step) @ self.T_tool_ee)
+
+    @property
+    def twist(self) -> NDArray[np.float64]:
+        """The latest commanded tool velocity ``[v, omega]`` (m/s, rad/s; tool frame)."""
+        return np.array(self._twist)
+
+    @staticmethod
+    def target_in_cam(T_cam_frame: NDArray[np.float64], T_frame_tool_star: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``T_cam_tool* = T_cam_frame @ T_frame_tool*``: a reference relative to a task frame (e.g. the slot)."""
+        return T_cam_frame @ T_frame_tool_star
 
     def hold(self, T_base_tool: NDArray[np.float64]) -> NDArray[np.float64]:
         """The flange command that keeps the tool where the robot's kinematics say it is (velocity reset)."""
