@@ -7,7 +7,7 @@ import pytest
 
 from control_fakes import FakeCamera, make_cell
 from visuoteach.control import noise_from_mm_rad
-from visuoteach.control.executor import ABORT_REASONS, Executor, SafetyConfig
+from visuoteach.control.executor import ABORT_REASONS, Executor, SafetyConfig, reproduce
 from visuoteach.control.pbvs import ServoLimits
 from visuoteach.control.reference import PrimitiveReference, TaskReference, ToolTrack, time_warp
 from visuoteach.errors import InvalidInputError
@@ -239,10 +239,12 @@ def test_divergence_fires_on_a_reversed_axis():
 def test_open_loop_replay_uses_no_vision():
     cell = _cell(9)
     cell.camera.dropouts.append((0.0, 1e9))  # blind: the open-loop replay does not care
-    ex = _executor(cell, servo=False)
     t, T = _line(1.0)
-    res = ex.run(TaskReference((PrimitiveReference("p", (ToolTrack("A", t, T, frame="slot"),)),)),
-                 frames={"slot": cell.true_T_cam_tool("tool_A")})  # fmt: skip
+    task = TaskReference((PrimitiveReference("p", (ToolTrack("A", t, T, frame="slot"),)),))
+    res = reproduce(
+        cell.arms, cell, cell, task, tools={"A": "tool_A"}, T_cam_base=cell.T_cam_base, servo=False,
+        frames={"slot": cell.true_T_cam_tool("tool_A")},
+    )  # fmt: skip
     o = res.outcomes[0]
     assert o.ok and o.n_frames["A"] == 0 and o.hold_s == 0.0
     _, e = _true_errors(cell, res, "A")

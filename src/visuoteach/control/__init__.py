@@ -2,7 +2,15 @@
 filter, PBVS look-and-move and the multi-robot executor."""
 
 from visuoteach.control.driver import Clock, JointLimitError, RobotDriver, RobotState, UnreachableError
-from visuoteach.control.executor import ABORT_REASONS, ExecutionResult, Executor, PrimitiveOutcome, SafetyConfig, Trace
+from visuoteach.control.executor import (
+    ABORT_REASONS,
+    ExecutionResult,
+    Executor,
+    PrimitiveOutcome,
+    SafetyConfig,
+    Trace,
+    reproduce,
+)
 from visuoteach.control.kalman import PAPER_Q, PAPER_R, DualRateKalman, noise_from_mm_rad
 from visuoteach.control.pbvs import PBVS, ServoLimits, open_loop_estimate, reference_twists, target_tool_poses
 from visuoteach.control.reference import PrimitiveReference, TaskReference, ToolTrack, time_warp
@@ -50,6 +58,7 @@ __all__ = [
     "reference_twists",
     "register_robot",
     "registration_poses",
+    "reproduce",
     "run_noise_experiment",
     "save_registration",
     "target_tool_poses",

@@ -51,6 +51,7 @@ __all__ = [
     "PrimitiveOutcome",
     "SafetyConfig",
     "Trace",
+    "reproduce",
 ]
 
 ABORT_REASONS = ("joint_limit", "unreachable", "workspace", "speed_limit", "vision_watchdog", "divergence")
@@ -565,3 +566,26 @@ class Executor:
             n_frames={n: self.robots[n].n_frames for n in plan},
             settled=bool(state["settled"]),
         )
+
+
+def reproduce(
+    robots: Mapping[str, RobotDriver],
+    clock: Clock,
+    source: PoseSourceLike,
+    task: TaskReference,
+    *,
+    tools: Mapping[str, str],
+    T_cam_base: Mapping[str, ArrayLike],
+    servo: bool = True,
+    frames: Mapping[str, FrameLike] | None = None,
+    grasps: Mapping[str, ArrayLike] | None = None,
+    on_primitive: Callable[[PrimitiveOutcome], None] | None = None,
+    stop_on_abort: bool = True,
+    **executor_kwargs,
+) -> ExecutionResult:
+    """Reproduce a task on the cell (``visuoteach reproduce``; ``servo=False`` for ``--no-servo``): one call.
+
+    Builds an :class:`Executor` (``executor_kwargs`` go to it) and runs ``task``; see :meth:`Executor.run`.
+    """
+    ex = Executor(robots, clock, source, tools=tools, T_cam_base=T_cam_base, servo=servo, **executor_kwargs)
+    return ex.run(task, frames=frames, grasps=grasps, on_primitive=on_primitive, stop_on_abort=stop_on_abort)
