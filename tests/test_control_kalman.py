@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from filterpy.kalman import KalmanFilter
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from visuoteach.control._so3 import pose_inv, rot_exp, rot_log
@@ -249,3 +251,25 @@ def test_first_frame_initialises_and_tool_pose_records():
     np.testing.assert_allclose(kf.T_cam_tool, T, atol=1e-15)
     R = T[:3, :3]
     np.testing.assert_allclose(kf.P[:3, :3], R @ cov[:3, :3] @ R.T, atol=1e-15)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3), st.floats(0.0, np.pi - 1e-6))
+def test_rot_log_inverts_rot_exp(axis, angle):
+    a = np.array(axis)
+    assume(np.linalg.norm(a) > 1e-3)
+    w = angle * a / np.linalg.norm(a)
+    np.testing.assert_allclose(rot_log(rot_exp(w)), w, atol=1e-7)
+
+
+def test_prediction_carries_the_estimate_by_the_robot_motion(rng):
+    """Many small predictions compose to T_est(t0) @ inv(T_bt(t0)) @ T_bt(t), and P grows by Q per period."""
+    kf = DualRateKalman(q_period_s=0.01)
+    T_bt = se3.from_rotvec(rng.normal(scale=0.3, size=(50, 3)), rng.normal(scale=0.1, size=(50, 3)))
+    T0 = se3.from_rotvec([0.5, -0.2, 0.1], [0.2, 0.3, 1.0])
+    kf.predict(0.0, T_bt[0])
+    kf.reset(T0)
+    for k in range(1, 50):
+        kf.predict(k * 1e-3, T_bt[k])
+    np.testing.assert_allclose(kf.T_cam_tool, T0 @ se3.inv(T_bt[0]) @ T_bt[-1], atol=1e-12)
+    np.testing.assert_allclose(kf.P, PAPER_R + PAPER_Q * 4.9, rtol=1e-12)

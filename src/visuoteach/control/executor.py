@@ -406,94 +406,110 @@ class Executor:
             self._phase("dwell", plan, state, self.jaw_wait_s)
 
     def _phase(self, phase: str, plan, state, timeout_s: float | None) -> bool:
-        """Tick until the phase's goal is met (True) or its timeout passes (False)."""
-        sf, dt = self.safety, self.dt
+        """Tick until the phase's goal is met (True) or its timeout passes (False).
+
+        ``approach`` servos to the first reference poses, ``track`` runs the reference clock, ``settle``
+        servos on the last poses, ``dwell`` holds every robot for ``timeout_s`` (the jaws acting).
+        """
         t0 = self.clock.now()
-        k_ref = 0
         n_ref = max((len(p["targets"]) for p in plan.values() if not p["track"].static), default=1)
-        holding_since: float | None = None
-        err_min = dict.fromkeys(plan, math.inf)
-        above_since: dict[str, float | None] = dict.fromkeys(plan, None)
+        k_ref = 0  # reference clock, in ticks; it stops while holding for vision
+        ph = {"holding_since": None, "err_min": dict.fromkeys(plan, math.inf), "above_since": dict.fromkeys(plan)}
         for p in plan.values():
             p["T_hold"] = None
         while True:
-            t = self.clock.now() + dt
+            t = self.clock.now() + self.dt
             self.clock.sleep_until(t)
             self._sense(t)
-            # Vision watchdog: every robot holds while a servoed tool has no fresh pose.
             if self.servo:
-                stale = [
-                    n
-                    for n in plan
-                    if not plan[n]["track"].static and t - self.robots[n].last_fresh > sf.watchdog_window_s
-                ]
-                if stale and holding_since is None:
-                    holding_since = t
-                    for n in plan:
-                        plan[n]["T_hold"] = self.robots[n].pbvs.hold(self.robots[n].T_bt)
-                elif not stale and holding_since is not None:
-                    state["hold_s"] += t - holding_since
-                    holding_since = None
-                    for n in plan:
-                        plan[n]["T_hold"] = None
-                        self.robots[n].pbvs.reset()
-                        err_min[n], above_since[n] = math.inf, None
-                if holding_since is not None and t - holding_since > sf.watchdog_timeout_s:
-                    state["hold_s"] += t - holding_since
-                    gap_s = t - holding_since + sf.watchdog_window_s
-                    tool = self.robots[stale[0]].tool
-                    raise _Abort("vision_watchdog", stale[0], f"no fresh pose of tool {tool!r} for {gap_s:.2f} s")
-            idx = 0 if phase == "approach" else (n_ref - 1 if phase in ("settle", "dwell") else min(k_ref, n_ref - 1))
+                self._watchdog(t, plan, ph, state)
+            holding = ph["holding_since"] is not None
+            idx = {"approach": 0, "track": min(k_ref, n_ref - 1)}.get(phase, n_ref - 1)
             done = True
             for n, p in plan.items():
                 r = self.robots[n]
-                tr: ToolTrack = p["track"]
-                if phase == "dwell" or p["T_hold"] is not None or tr.static:
-                    if p["T_hold"] is None:
-                        p["T_hold"] = r.pbvs.hold(r.T_bt)
-                    if p["target"] is None:  # a static track's target: where it is when it starts holding
-                        p["target"] = r.kf.T_cam_tool if self.servo else r.T_cam_base @ r.T_bt
-                    self._command(r, p["T_hold"])
-                    r.log.append((t, r.T_bt, r.kf.T_cam_tool, p["target"], self._k_prim))
+                if phase == "dwell" or holding or p["track"].static:
+                    self._hold(r, p, t)
                     continue
-                est = r.kf.T_cam_tool if self.servo else r.T_cam_base @ r.T_bt
-                i = min(idx, len(p["targets"]) - 1)
-                T_target = p["targets"][i]
-                cmd = r.pbvs.step(dt, est, T_target, r.T_bt, p["twists"][i] if phase == "track" else _ZERO6)
-                self._command(r, cmd)
-                e_m, e_rad = r.pbvs.error_m, r.pbvs.error_rad
-                p["target"] = T_target
-                r.log.append((t, r.T_bt, est, p["target"], self._k_prim))
+                e_m, e_rad = self._servo(r, p, t, idx, phase == "track")
                 if phase == "track":
                     state["max_err"][n] = max(state["max_err"][n], e_m)
-                # Divergence: the error stays well above the best it reached in this phase.
-                err_min[n] = min(err_min[n], e_m)
-                if e_m > err_min[n] + sf.divergence_m:
-                    above_since[n] = t if above_since[n] is None else above_since[n]
-                    if t - above_since[n] >= sf.divergence_s:
-                        raise _Abort(
-                            "divergence", n,
-                            f"servo error {e_m * 1e3:.1f} mm, {(e_m - err_min[n]) * 1e3:.1f} mm above its minimum "
-                            f"for {t - above_since[n]:.2f} s",
-                        )  # fmt: skip
-                else:
-                    above_since[n] = None
+                self._check_divergence(n, e_m, t, ph)
                 if phase == "approach":
                     done &= e_m < self.approach_tol[0] and e_rad < self.approach_tol[1]
                 elif phase == "settle":
                     done &= e_m < self.settle_tol_m
-            if holding_since is None:
-                k_ref += 1
+            if holding:
+                continue
+            k_ref += 1
             if phase == "track":
                 if k_ref >= n_ref:
                     return True
             elif phase == "dwell":
-                if holding_since is None and t - t0 >= timeout_s - 1e-12:
+                if t - t0 >= timeout_s - 1e-12:
                     return True
-            elif done and holding_since is None:
+            elif done:
                 return True
-            if timeout_s is not None and phase != "dwell" and t - t0 >= timeout_s and holding_since is None:
+            elif timeout_s is not None and t - t0 >= timeout_s:
                 return False
+
+    def _watchdog(self, t: float, plan, ph: dict, state: dict) -> None:
+        """Hold every robot while a servoed tool has no fresh pose; resume when it has; abort on timeout."""
+        sf = self.safety
+        stale = [
+            n for n, p in plan.items() if not p["track"].static and t - self.robots[n].last_fresh > sf.watchdog_window_s
+        ]
+        since = ph["holding_since"]
+        if stale and since is None:
+            ph["holding_since"] = t
+            for p in plan.values():
+                p["T_hold"] = None  # each robot holds where it is now
+        elif not stale and since is not None:
+            state["hold_s"] += t - since
+            ph["holding_since"] = None
+            for n, p in plan.items():
+                p["T_hold"] = None
+                self.robots[n].pbvs.reset()
+                ph["err_min"][n], ph["above_since"][n] = math.inf, None
+        if stale and since is not None and t - since > sf.watchdog_timeout_s:
+            state["hold_s"] += t - since
+            gap_s = t - since + sf.watchdog_window_s
+            tool = self.robots[stale[0]].tool
+            raise _Abort("vision_watchdog", stale[0], f"no fresh pose of tool {tool!r} for {gap_s:.2f} s")
+
+    def _hold(self, r: _Robot, p: dict, t: float) -> None:
+        """Keep the robot where its kinematics put it when the hold began."""
+        if p["T_hold"] is None:
+            p["T_hold"] = r.pbvs.hold(r.T_bt)
+        if p["target"] is None:  # a static track's target: where it is when it starts holding
+            p["target"] = r.kf.T_cam_tool if self.servo else r.T_cam_base @ r.T_bt
+        self._command(r, p["T_hold"])
+        r.log.append((t, r.T_bt, r.kf.T_cam_tool, p["target"], self._k_prim))
+
+    def _servo(self, r: _Robot, p: dict, t: float, idx: int, moving: bool) -> tuple[float, float]:
+        """One PBVS step toward reference sample ``idx``; returns the servo error (m, rad)."""
+        est = r.kf.T_cam_tool if self.servo else r.T_cam_base @ r.T_bt
+        i = min(idx, len(p["targets"]) - 1)
+        T_target = p["targets"][i]
+        cmd = r.pbvs.step(self.dt, est, T_target, r.T_bt, p["twists"][i] if moving else _ZERO6)
+        self._command(r, cmd)
+        p["target"] = T_target
+        r.log.append((t, r.T_bt, est, T_target, self._k_prim))
+        return r.pbvs.error_m, r.pbvs.error_rad
+
+    def _check_divergence(self, n: str, e_m: float, t: float, ph: dict) -> None:
+        """Abort when the servo error stays well above the best it reached in this phase."""
+        sf = self.safety
+        e_min = ph["err_min"][n] = min(ph["err_min"][n], e_m)
+        if e_m <= e_min + sf.divergence_m:
+            ph["above_since"][n] = None
+            return
+        since = ph["above_since"][n] = t if ph["above_since"][n] is None else ph["above_since"][n]
+        if t - since >= sf.divergence_s:
+            raise _Abort(
+                "divergence", n,
+                f"servo error {e_m * 1e3:.1f} mm, {(e_m - e_min) * 1e3:.1f} mm above its minimum for {t - since:.2f} s",
+            )  # fmt: skip
 
     def _sense(self, t: float) -> None:
         sf = self.safety
