@@ -1,4 +1,4 @@
-"""Registration of a fake arm to a fake camera, the registration file, and the noise experiment."""
+"""Registration of a fake arm to a fake camera, and the registration file."""
 
 from __future__ import annotations
 
@@ -9,11 +9,9 @@ from control_fakes import ArmModel, FakeArm, FakeCamera, FakeCell, make_cell
 from visuoteach.control.registration import (
     RegistrationFileError,
     collect_pose_pairs,
-    estimate_measurement_noise,
     load_registration,
     register_robot,
     registration_poses,
-    run_noise_experiment,
     save_registration,
 )
 from visuoteach.errors import DataNotFoundError, DegenerateInputError
@@ -118,31 +116,3 @@ def test_file_round_trip_and_errors(tmp_path):
     bad.write_text("version: 2\nrobots: {}\n")
     with pytest.raises(RegistrationFileError, match="version"):
         load_registration(bad)
-
-
-def test_noise_estimate_from_synthetic_line(rng):
-    n = 600
-    t = np.arange(n) / 30.0
-    std_p = np.array([0.3e-3, 0.5e-3, 0.2e-3])
-    std_r = np.array([2e-3, 1e-3, 4e-3])
-    R0 = se3.from_rotvec([0.3, -0.2, 1.0])[:3, :3]
-    p = np.array([0.1, 0.0, 0.8]) + t[:, None] * np.array([0.002, -0.001, 0.0005])
-    rv_noise = rng.normal(size=(n, 3)) * std_r
-    T = se3.make(R0 @ se3.from_rotvec(rv_noise)[:, :3, :3], p + rng.normal(size=(n, 3)) * std_p)
-    est = estimate_measurement_noise(t, T)
-    np.testing.assert_allclose(est.std_position_m, std_p, rtol=0.1)
-    np.testing.assert_allclose(est.std_rotation_rad, std_r, rtol=0.1)
-    np.testing.assert_allclose(est.velocity_m_s, [0.002, -0.001, 0.0005], atol=2e-5)
-    with pytest.raises(DegenerateInputError):
-        estimate_measurement_noise(t[:5], T[:5])
-
-
-def test_noise_experiment_on_the_fake_cell():
-    cam = FakeCamera(noise_m=0.4e-3, noise_rad=3e-3, seed=11)
-    cell, arm = _exact_cell(cam)
-    est = run_noise_experiment(arm, cell, cell, "tool_A", direction=(1.0, 0.5, 0.0), length_m=0.05, speed_m_s=0.005)
-    assert est.n_samples >= 290
-    np.testing.assert_allclose(est.std_position_m, 0.4e-3, rtol=0.15)
-    np.testing.assert_allclose(est.std_rotation_rad, 3e-3, rtol=0.15)
-    # The line's speed in the camera frame is the commanded one.
-    assert np.linalg.norm(est.velocity_m_s) == pytest.approx(0.005, rel=0.02)

@@ -12,18 +12,22 @@ from visuoteach.control.executor import (
     reproduce,
 )
 from visuoteach.control.kalman import PAPER_Q, PAPER_R, DualRateKalman, noise_from_mm_rad
+from visuoteach.control.noise import (
+    FilterNoise,
+    NoiseEstimate,
+    estimate_filter_noise,
+    estimate_measurement_noise,
+    run_noise_experiment,
+)
 from visuoteach.control.pbvs import PBVS, ServoLimits, open_loop_estimate, reference_twists, target_tool_poses
 from visuoteach.control.reference import PrimitiveReference, TaskReference, ToolTrack, time_warp
 from visuoteach.control.registration import (
-    NoiseEstimate,
     PoseSource,
     RegistrationFileError,
     RobotRegistration,
-    estimate_measurement_noise,
     load_registration,
     register_robot,
     registration_poses,
-    run_noise_experiment,
     save_registration,
 )
 
@@ -36,6 +40,7 @@ __all__ = [
     "DualRateKalman",
     "ExecutionResult",
     "Executor",
+    "FilterNoise",
     "JointLimitError",
     "NoiseEstimate",
     "PoseSource",
@@ -51,6 +56,7 @@ __all__ = [
     "ToolTrack",
     "Trace",
     "UnreachableError",
+    "estimate_filter_noise",
     "estimate_measurement_noise",
     "load_registration",
     "noise_from_mm_rad",

@@ -6,11 +6,8 @@ each to settle, averages a few vision poses of the tool, pairs them with the too
 kinematics, and estimates ``T_cam_base`` with :func:`visuoteach.geometry.register_poses` in its robust
 mode; poses the robot cannot reach, that vision does not see, or whose vision poses jitter, are skipped;
 pairs the robust fit calls outliers are reported. :func:`save_registration` / :func:`load_registration`
-keep ``T_cam_base`` per robot in a small YAML file.
-
-:func:`run_noise_experiment` is ``visuoteach estimate-noise``: the tool moves slowly along a straight
-line at constant speed, and :func:`estimate_measurement_noise` fits the line (position and rotation
-linear in time) and takes the deviations' variances as the diagonal measurement noise R of the filter.
+keep ``T_cam_base`` per robot in a small YAML file. The noise experiments are in
+:mod:`visuoteach.control.noise`.
 """
 
 from __future__ import annotations
@@ -24,23 +21,22 @@ import numpy as np
 import yaml
 from numpy.typing import ArrayLike, NDArray
 
-from visuoteach.control._so3 import rot_exp, rot_log
+from visuoteach.control._so3 import rot_exp
 from visuoteach.control.driver import Clock, JointLimitError, RobotDriver, UnreachableError
 from visuoteach.errors import DataNotFoundError, DegenerateInputError, InvalidInputError
 from visuoteach.geometry import PoseRegistration, register_poses, se3
 from visuoteach.vision.records import ToolPose
 
 __all__ = [
-    "NoiseEstimate",
     "PoseSource",
+    "PoseSourceLike",
     "RegistrationFileError",
     "RobotRegistration",
+    "as_poll",
     "collect_pose_pairs",
-    "estimate_measurement_noise",
     "load_registration",
     "register_robot",
     "registration_poses",
-    "run_noise_experiment",
     "save_registration",
 ]
 
@@ -378,116 +374,3 @@ def load_registration(path: str | Path) -> dict[str, NDArray[np.float64]]:
         if out[str(name)].shape != (4, 4):
             raise RegistrationFileError(f"{path}: field '{field}' must be one 4x4 pose")
     return out
-
-
-# -- measurement noise ----------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class NoiseEstimate:
-    """Result of :func:`estimate_measurement_noise`.
-
-    Attributes
-    ----------
-    R : ndarray, shape (6, 6)
-        Diagonal measurement noise in the filter's coordinates (m^2 position in ``cam``, rad^2 rotation
-        about the tool frame).
-    std_position_m, std_rotation_rad : ndarray, shape (3,)
-        Square roots of its diagonal.
-    velocity_m_s : ndarray, shape (3,)
-        The fitted line's velocity (camera frame).
-    n_samples : int
-    """
-
-    R: NDArray[np.float64]
-    std_position_m: NDArray[np.float64]
-    std_rotation_rad: NDArray[np.float64]
-    velocity_m_s: NDArray[np.float64]
-    n_samples: int
-
-
-def estimate_measurement_noise(t: ArrayLike, T_cam_tool: ArrayLike) -> NoiseEstimate:
-    """Diagonal R from vision poses of a tool moving at constant speed along a straight line.
-
-    Position and rotation (the rotation vector about the poses' mean rotation) are each fitted linear
-    in time by least squares; the residuals' variances (with n - 2 degrees of freedom) are R's diagonal.
-    Fitting in time, not just in space, keeps the noise along the line too.
-
-    Parameters
-    ----------
-    t : ndarray, shape (n,)
-        Capture times (s), n >= 10.
-    T_cam_tool : ndarray, shape (n, 4, 4)
-
-    Returns
-    -------
-    NoiseEstimate
-    """
-    t = np.asarray(t, dtype=float)
-    T = se3.as_pose(T_cam_tool, "T_cam_tool")
-    if T.ndim != 3 or t.shape != (len(T),):
-        raise InvalidInputError(f"estimate_measurement_noise: need n times and n poses, got {t.shape}, {T.shape}")
-    if len(t) < 10:
-        raise DegenerateInputError(f"estimate_measurement_noise: need at least 10 poses, got {len(t)}")
-    if np.ptp(t) <= 0:
-        raise DegenerateInputError("estimate_measurement_noise: the poses' times do not vary")
-    R_mean = se3.mean(T)[:3, :3]
-    rv = np.stack([rot_log(R_mean.T @ Ri) for Ri in T[:, :3, :3]])
-    A = np.stack([np.ones_like(t), t - t.mean()], axis=1)
-    Y = np.concatenate([T[:, :3, 3], rv], axis=1)
-    coef, *_ = np.linalg.lstsq(A, Y, rcond=None)
-    res = Y - A @ coef
-    var = (res**2).sum(axis=0) / (len(t) - 2)
-    return NoiseEstimate(
-        R=np.diag(var),
-        std_position_m=np.sqrt(var[:3]),
-        std_rotation_rad=np.sqrt(var[3:]),
-        velocity_m_s=coef[1, :3],
-        n_samples=len(t),
-    )
-
-
-def run_noise_experiment(
-    driver: RobotDriver,
-    clock: Clock,
-    source: PoseSourceLike,
-    tool: str,
-    *,
-    direction: ArrayLike = (1.0, 0.0, 0.0),
-    length_m: float = 0.05,
-    speed_m_s: float = 0.005,
-    dt_s: float = 1e-3,
-    flush_s: float = 0.5,
-) -> NoiseEstimate:
-    """The paper's noise experiment (``visuoteach estimate-noise``): one call.
-
-    Moves the tool from its current pose along ``direction`` (robot base frame) by ``length_m`` at
-    ``speed_m_s``, commanding the flange every ``dt_s``, collects the vision poses captured meanwhile, and
-    returns :func:`estimate_measurement_noise` of them; it waits ``flush_s`` after the motion for frames
-    still in flight (at least the camera latency).
-    """
-    d = np.asarray(direction, dtype=float)
-    if d.shape != (3,) or not np.linalg.norm(d) > 0:
-        raise InvalidInputError("run_noise_experiment: direction must be a non-zero 3-vector")
-    if not (length_m > 0 and speed_m_s > 0 and dt_s > 0):
-        raise InvalidInputError("run_noise_experiment: length_m, speed_m_s and dt_s must be positive")
-    d = d / np.linalg.norm(d)
-    poll = as_poll(source)
-    T0 = driver.state().T_base_ee
-    t0 = clock.now()
-    duration = length_m / speed_m_s
-    poll()
-    poses: list[ToolPose] = []
-    k = 0
-    while True:
-        k += 1
-        t = t0 + k * dt_s
-        s = min(t - t0, duration) * speed_m_s
-        T = T0.copy()
-        T[:3, 3] += s * d
-        driver.command_flange(T)
-        clock.sleep_until(t)
-        poses.extend(p for p in poll() if p.tool == tool and p.ok and t0 < p.t <= t0 + duration)
-        if t - t0 >= duration + flush_s:  # the last frames arrive a latency after capture
-            break
-    if len(poses) < 10:
-        raise DegenerateInputError(f"noise experiment: vision gave only {len(poses)} poses of {tool}")
-    return estimate_measurement_noise([p.t for p in poses], np.stack([p.T_cam_tool for p in poses]))
