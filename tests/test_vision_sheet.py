@@ -4,6 +4,7 @@ cv2.aruco finds every marker of the tool file, at its true size and place."""
 from __future__ import annotations
 
 import re
+import zlib
 from pathlib import Path
 
 import cv2
@@ -73,6 +74,33 @@ def test_pdf_has_true_page_size(tools_file, tmp_path, paper):
     for box in boxes:
         assert box[:2] == [0.0, 0.0]
         assert box[2] == pytest.approx(w * PT_PER_MM, abs=0.01) and box[3] == pytest.approx(h * PT_PER_MM, abs=0.01)
+
+
+def _pdf_vertices(pdf: Path) -> set[tuple[float, float]]:
+    """Every path vertex ('x y m' / 'x y l') in the PDF's content streams, in points, rounded to 0.01 pt."""
+    out = set()
+    for m in re.finditer(rb"stream\r?\n(.*?)\r?\nendstream", pdf.read_bytes(), re.S):
+        try:
+            data = zlib.decompress(m.group(1))
+        except zlib.error:
+            continue
+        for x, y in re.findall(rb"(-?[0-9.]+) (-?[0-9.]+) [ml]\n", data):
+            out.add((round(float(x), 2), round(float(y), 2)))
+    return out
+
+
+def test_pdf_draws_markers_at_true_size(tools_file, tmp_path):
+    layout = layout_sheet(load_tools(tools_file))
+    (pdf,) = render_sheet(layout, tmp_path / "sheet.pdf")
+    vertices = _pdf_vertices(pdf)
+    H = PAPER_MM["A4"][1]
+    for place in layout.markers:
+        # The black border puts a cell at each corner of the marker: both extreme corners are path vertices,
+        # in points from the page's bottom-left corner, exactly size_mm apart.
+        x0, y0 = place.x_mm * PT_PER_MM, (H - place.y_mm) * PT_PER_MM
+        s = place.size_mm * PT_PER_MM
+        assert (round(x0, 2), round(y0, 2)) in vertices, place
+        assert (round(x0 + s, 2), round(y0 - s, 2)) in vertices, place
 
 
 def test_png_page_size_matches_dpi(png_pages):
