@@ -146,6 +146,23 @@ def test_real_rig_is_plausible(real_rig):
     assert m["date"].startswith("20")
 
 
+def test_real_rig_rectifies_corners_onto_the_same_rows(real_rig, classic):
+    # Independent of the RMS: rectified with the rig, each corner sits on the same image row in both views.
+    # (The classic corners are a different detection from the ones the rig was fitted on.)
+    L, R = real_rig.left, real_rig.right
+    R1, R2, P1, P2, *_ = cv2.stereoRectify(
+        L.K, L.dist, R.K, R.dist, L.image_size, real_rig.T_right_left[:3, :3].copy(),
+        real_rig.T_right_left[:3, 3].reshape(3, 1).copy(),
+    )  # fmt: skip
+    dy = []
+    for vl, vr in zip(classic.left, classic.right, strict=True):
+        a = cv2.undistortPoints(vl.image_points.reshape(-1, 1, 2), L.K, L.dist, R=R1, P=P1).reshape(-1, 2)
+        b = cv2.undistortPoints(vr.image_points.reshape(-1, 1, 2), R.K, R.dist, R=R2, P=P2).reshape(-1, 2)
+        dy.append(a[:, 1] - b[:, 1])
+    dy = np.concatenate(dy)
+    assert np.median(np.abs(dy)) < 0.25 and np.sqrt(np.mean(dy**2)) < 0.4
+
+
 def test_reversed_corner_order_is_repaired(classic):
     right = list(classic.right)
     v = right[3]
