@@ -194,7 +194,7 @@ def _grey(image: NDArray[np.uint8]) -> NDArray[np.uint8]:
 def _detect_chessboard(grey: NDArray[np.uint8], spec: ChessboardSpec, method: str) -> NDArray[np.float64] | None:
     size = (spec.cols, spec.rows)
     if method in ("sb", "auto"):
-        # The sector-based detector localises corners better than cornerSubPix on the classic one (0.27 vs
+        # The sector-based detector localises corners better than cornerSubPix on the classic one (0.28 vs
         # 0.44 px stereo RMS on the OpenCV sample pairs); CALIB_CB_ACCURACY upsamples, NORMALIZE helps dim images.
         ok, corners = cv2.findChessboardCornersSB(
             grey, size, flags=cv2.CALIB_CB_ACCURACY | cv2.CALIB_CB_NORMALIZE_IMAGE

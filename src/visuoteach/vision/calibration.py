@@ -9,7 +9,9 @@ camera alone (``cv2.calibrateCamera``), then the pair (``cv2.stereoCalibrate``).
   is tried with its right corners reversed, and dropped (listed as skipped) if that does not fix it.
 - The stereo step is run twice, with the intrinsics fixed at the per-camera results and with everything
   refined jointly from them (the maximum-likelihood estimate over both cameras), and the lower RMS is
-  kept. On the OpenCV sample pairs the joint refinement is lower (0.265 vs 0.266 px with SB corners).
+  kept. On the OpenCV sample pairs the joint refinement is lower (0.279 vs 0.281 px with SB corners,
+  0.437 vs 0.439 px with classic ones), and on synthetic ChArUco renders it also lands nearer the true
+  extrinsics (0.08 vs 0.47 mm, 0.04 vs 0.18 deg).
 
 Use :func:`calibrate_stereo` on image files, or :func:`calibrate_views` on corners already found.
 """
