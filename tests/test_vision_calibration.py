@@ -144,6 +144,9 @@ def test_real_rig_is_plausible(real_rig):
     m = real_rig.meta
     assert m["board"] == "chessboard:9x6:0.025" and m["skipped"] == [] and len(m["pairs"]) == 14
     assert m["date"].startswith("20")
+    # Per-pair RMS: every pair has all 54 corners, so the overall RMS is their quadratic mean.
+    assert len(m["pair_rms_px"]) == 14
+    assert np.sqrt(np.mean(np.square(m["pair_rms_px"]))) == pytest.approx(real_rig.rms_px, rel=1e-6)
 
 
 def test_real_rig_rectifies_corners_onto_the_same_rows(real_rig, classic):
@@ -440,3 +443,19 @@ def test_joint_refinement_beats_fixed_intrinsics_on_truth(charuco_scene):
     assert err["j"] < err["f"]
     ang = {k: se3.rotation_angle(r.T_right_left, truth.T_right_left) for k, r in (("f", fixed), ("j", joint))}
     assert ang["j"] < ang["f"]
+
+
+def test_charuco_pattern_mismatch_is_diagnosed(tmp_path):
+    # OpenCV 4.6 changed the ChArUco pattern for even row counts; the wrong one finds markers but no corner.
+    legacy = CharucoSpec(8, 6, 0.03, 0.022, "DICT_4X4_50", legacy=True)
+    image = cv2.copyMakeBorder(
+        legacy.cv_board().generateImage((480, 360), marginSize=20), 60, 60, 80, 80, cv2.BORDER_CONSTANT, value=255
+    )
+    paths = []
+    for i in range(5):
+        paths.append(tmp_path / f"{i}.png")
+        cv2.imwrite(str(paths[-1]), image)
+    assert detect_board(image, CHARUCO) is None and len(detect_board(image, legacy)) == 35
+    with pytest.raises(DegenerateInputError, match=r"found as charuco:8x6:0.03:0.022:DICT_4X4_50:legacy") as e:
+        calibrate_stereo(paths, paths, CHARUCO)
+    assert "pre-4.6 (legacy)" in str(e.value) and "\n" not in str(e.value)

@@ -86,6 +86,10 @@ def calibrate(left: str, right: str, board: str, output: Path, min_pairs: int, c
     console.print(f"pairs used {m['pairs_used']} of {len(lefts)}, skipped {len(m['skipped'])}", highlight=False)
     for s in m["skipped"]:
         console.print(f"  skipped {s}", highlight=False, markup=False)
+    worst = int(np.argmax(m["pair_rms_px"]))
+    console.print(
+        f"worst pair {m['pairs'][worst]}: {m['pair_rms_px'][worst]:.3f} px", highlight=False, markup=False
+    )  # fmt: skip
     console.print(
         f"left  fx {K1[0, 0]:.1f} fy {K1[1, 1]:.1f} cx {K1[0, 2]:.1f} cy {K1[1, 2]:.1f} px\n"
         f"right fx {K2[0, 0]:.1f} fy {K2[1, 1]:.1f} cx {K2[0, 2]:.1f} cy {K2[1, 2]:.1f} px\n"

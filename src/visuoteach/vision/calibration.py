@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import datetime as _dt
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -205,7 +205,7 @@ def calibrate_views(
     rig : StereoRig
         With ``rms_px`` the stereo RMS reprojection error and ``meta`` holding ``rms_left_px``,
         ``rms_right_px`` (per-camera), ``rms_fixed_intrinsics_px``, ``rms_joint_px``, ``intrinsics``
-        (``"fixed"`` or ``"joint"``), ``pairs_used``.
+        (``"fixed"`` or ``"joint"``), ``pairs_used``, ``pair_rms_px`` (each pair's RMS over its two images).
     dropped : list of str
         Pairs dropped because their corner order could not be made consistent.
 
@@ -258,13 +258,13 @@ def calibrate_views(
     if fix_intrinsics is not None:
         modes = {k: v for k, v in modes.items() if (k == "fixed") == fix_intrinsics}
     for mode, flags in modes.items():
-        rms, K1, D1, K2, D2, R, T, _, _ = cv2.stereoCalibrate(
+        rms, K1, D1, K2, D2, R, T, _, _, _, _, per_view = cv2.stereoCalibrateExtended(
             obj, img_l, img_r, cam_l.K.copy(), cam_l.dist.copy(), cam_r.K.copy(), cam_r.dist.copy(), image_size,
-            flags=flags, criteria=_CRITERIA,
+            None, None, flags=flags, criteria=_CRITERIA,
         )  # fmt: skip
-        results[mode] = (float(rms), K1, D1, K2, D2, R, T)
+        results[mode] = (float(rms), K1, D1, K2, D2, R, T, np.asarray(per_view, dtype=float).reshape(-1, 2))
     mode = min(results, key=lambda k: results[k][0])
-    rms, K1, D1, K2, D2, R, T = results[mode]
+    rms, K1, D1, K2, D2, R, T, per_view = results[mode]
     rig = StereoRig(
         CameraModel(K1, D1.ravel(), image_size),
         CameraModel(K2, D2.ravel(), image_size),
@@ -276,9 +276,27 @@ def calibrate_views(
             **{f"rms_{'fixed_intrinsics' if k == 'fixed' else 'joint'}_px": v[0] for k, v in results.items()},
             "intrinsics": mode,
             "pairs_used": len(left),
+            # RMS over both images of each pair used, in the order of the pairs kept.
+            "pair_rms_px": [float(np.sqrt(np.mean(e**2))) for e in per_view],
         },
     )
     return rig, dropped
+
+
+def _legacy_hint(paths: Sequence[str | Path], board: BoardSpec) -> str:
+    """A hint when a ChArUco board with an even number of rows is found only with the other pattern.
+
+    OpenCV changed the ChArUco pattern for even row counts in 4.6; with the wrong one the markers are
+    found but no corner is, silently.
+    """
+    if not isinstance(board, CharucoSpec) or board.rows % 2:
+        return ""
+    other = replace(board, legacy=not board.legacy)
+    for p in list(paths)[:3]:
+        if detect_board(read_image(p), other) is not None:
+            kind = "pre-4.6 (legacy)" if other.legacy else "current"
+            return f"; the board is found as {other}: it was printed with OpenCV's {kind} ChArUco pattern"
+    return ""
 
 
 def calibrate_stereo(
@@ -326,7 +344,7 @@ def calibrate_stereo(
     if len(det.names) < min_pairs:
         raise DegenerateInputError(
             f"calibration: board {board} found in both images of {len(det.names)} of {len(left_paths)} pairs, "
-            f"need at least {min_pairs}"
+            f"need at least {min_pairs}{_legacy_hint(left_paths, board)}"
         )
     rig, dropped = calibrate_views(
         det.left, det.right, det.image_size, names=det.names, min_pairs=min_pairs, fix_intrinsics=fix_intrinsics
