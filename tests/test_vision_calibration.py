@@ -314,6 +314,24 @@ def test_rig_file_round_trips_exactly(real_rig, tmp_path):
     fs.release()
 
 
+@pytest.mark.parametrize("name", ["rig.json", "rig.xml", "rig.txt"])
+def test_rig_file_other_formats_round_trip(real_rig, tmp_path, name):
+    save_rig(real_rig, tmp_path / name)
+    back = load_rig(tmp_path / name)
+    assert np.array_equal(back.left.dist, real_rig.left.dist) and back.meta == real_rig.meta
+    assert sorted(p.name for p in tmp_path.iterdir()) == [name]  # no temporary file left behind
+
+
+def test_failed_rig_write_keeps_the_old_file(real_rig, tmp_path):
+    path = tmp_path / "rig.yaml"
+    save_rig(real_rig, path)
+    before = path.read_bytes()
+    bad = StereoRig(real_rig.left, real_rig.right, real_rig.T_right_left, meta={"nested": [[1, 2]]})
+    with pytest.raises(InvalidInputError, match="nested"):
+        save_rig(bad, path)
+    assert path.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["rig.yaml"]
+
+
 def test_rig_without_rms_or_meta_round_trips(tmp_path):
     rig = StereoRig(CameraModel.ideal(600.0, (320, 240)), CameraModel.ideal(601.0, (320, 240)), np.eye(4))
     save_rig(rig, tmp_path / "r.yaml")

@@ -23,12 +23,14 @@ in Python). Fields (matrices are ``!!opencv-matrix`` of doubles):
        pairs_used: 14
        skipped: [ ... ]
 
-Meta values may be strings, numbers, booleans, or lists of strings or numbers. Writing then reading a rig
+Meta values may be strings, numbers, booleans, or lists of strings or numbers. A rig file named ``.json``
+or ``.xml`` is written in that FileStorage format instead (and read back the same way). Writing then reading a rig
 gives back the same arrays bit for bit (OpenCV writes doubles with 17 significant digits).
 """
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any
 
@@ -81,9 +83,14 @@ def save_rig(rig: StereoRig, path: str | Path) -> None:
             f"{path}: the rig file stores one image size, the cameras have {rig.left.image_size} and "
             f"{rig.right.image_size}"
         )
-    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
+    # Written beside the target then renamed over it, so a failed write never destroys an existing rig file.
+    # FileStorage picks the format from the suffix: .json and .xml as asked, YAML otherwise.
+    fmt = 0 if path.suffix.lower() in (".json", ".xml", ".yml", ".yaml") else cv2.FILE_STORAGE_FORMAT_YAML
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    fs = cv2.FileStorage(str(tmp), cv2.FILE_STORAGE_WRITE | fmt)
     if not fs.isOpened():
-        raise OSError(f"rig file {path}: cannot open for writing")
+        raise OSError(f"rig file {path}: cannot open {tmp} for writing")
+    ok = False
     try:
         fs.write("format", RIG_FORMAT)
         fs.write("version", RIG_VERSION)
@@ -107,8 +114,13 @@ def save_rig(rig: StereoRig, path: str | Path) -> None:
                 raise InvalidInputError(f"{path}: meta key {k!r} must be an identifier")
             _write_value(fs, str(k), v, str(path))
         fs.endWriteStruct()
+        ok = True
     finally:
         fs.release()
+        if ok:
+            os.replace(tmp, path)
+        else:
+            tmp.unlink(missing_ok=True)
 
 
 def _open(path: Path, what: str) -> cv2.FileStorage:
@@ -186,6 +198,8 @@ def _read_value(node: cv2.FileNode) -> Any:
         return node.string()
     if node.isSeq():
         return [_read_value(node.at(i)) for i in range(node.size())]
+    if node.isNone():
+        return []  # an empty list reads back as an empty node from XML (save_rig never writes None)
     return None
 
 
