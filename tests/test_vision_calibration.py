@@ -221,22 +221,34 @@ CHARUCO = CharucoSpec(8, 6, 0.03, 0.022, "DICT_4X4_50")
 PX_PER_SQUARE = 60
 
 
+_RAYS: dict[int, np.ndarray] = {}
+
+
+def _rays(cam: CameraModel) -> np.ndarray:
+    """Normalised (undistorted) coordinates of the camera's 2x supersampling positions; per camera, not pose."""
+    key = hash((cam.K.tobytes(), cam.dist.tobytes(), cam.image_size))
+    if key not in _RAYS:
+        w, h = cam.image_size
+        xs = (np.arange(2 * w) + 0.5) / 2 - 0.5  # pixel centres at integers
+        ys = (np.arange(2 * h) + 0.5) / 2 - 0.5
+        gx, gy = np.meshgrid(xs, ys)
+        pts = np.stack([gx.ravel(), gy.ravel()], -1).reshape(-1, 1, 2)
+        _RAYS[key] = cv2.undistortPoints(pts, cam.K, cam.dist).reshape(-1, 2)
+    return _RAYS[key]
+
+
 def _render_board(board_img: np.ndarray, cam: CameraModel, T_cam_board: np.ndarray, rng) -> np.ndarray:
     """Image of the board seen by ``cam`` (with its distortion), supersampled 2x, mild blur and noise."""
     w, h = cam.image_size
     m_per_px = CHARUCO.square_m / PX_PER_SQUARE
-    # Camera sample positions at 2x (pixel centres at integers), distorted -> ideal pixels.
-    xs = (np.arange(2 * w) + 0.5) / 2 - 0.5
-    ys = (np.arange(2 * h) + 0.5) / 2 - 0.5
-    gx, gy = np.meshgrid(xs, ys)
-    pts = np.stack([gx.ravel(), gy.ravel()], -1).reshape(-1, 1, 2)
-    ideal = cv2.undistortPoints(pts, cam.K, cam.dist).reshape(-1, 2)  # normalised coordinates
+    ideal = _rays(cam)
     # Plane z = 0 of the board: normalised ray -> board (X, Y) by the inverse of [r1 r2 t].
     H = np.column_stack([T_cam_board[:3, 0], T_cam_board[:3, 1], T_cam_board[:3, 3]])
-    q = np.linalg.solve(H, np.column_stack([ideal, np.ones(len(ideal))]).T).T
-    XY = q[:, :2] / q[:, 2:3]
-    u = (XY[:, 0] / m_per_px - 0.5).reshape(2 * h, 2 * w).astype(np.float32)
-    v = (XY[:, 1] / m_per_px - 0.5).reshape(2 * h, 2 * w).astype(np.float32)
+    Hi = np.linalg.inv(H)
+    x, y = ideal[:, 0], ideal[:, 1]
+    X, Y, Z = (Hi[i, 0] * x + Hi[i, 1] * y + Hi[i, 2] for i in range(3))
+    u = (X / Z / m_per_px - 0.5).reshape(2 * h, 2 * w).astype(np.float32)
+    v = (Y / Z / m_per_px - 0.5).reshape(2 * h, 2 * w).astype(np.float32)
     big = cv2.remap(board_img, u, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=200)
     img = cv2.resize(big, (w, h), interpolation=cv2.INTER_AREA).astype(float)
     img = cv2.GaussianBlur(img, (0, 0), 0.6) + rng.normal(0, 2.0, img.shape)
