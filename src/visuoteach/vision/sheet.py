@@ -171,6 +171,8 @@ def layout_sheet(
                 raise InvalidInputError(f"marker sheet: tool {tool.name}: id {m.id} is not in {tool.dictionary}")
         if tool.prism is not None:
             p = tool.prism
+            if not p.quiet_zone_m >= 0:
+                raise InvalidInputError(f"marker sheet: tool {tool.name}: quiet zone {p.quiet_zone_m} m is negative")
             fw, fl = p.face_width_m * 1e3, p.length_m * 1e3
             total = p.faces * fw + min(8.0, 0.6 * fw)
             if total > width:
