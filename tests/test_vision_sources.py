@@ -282,3 +282,9 @@ def test_open_stereo_picks_the_kind(tmp_path):
         open_stereo(0, 1, tolerance_s=0.01)
     with pytest.raises(DataNotFoundError, match=r"nope\.avi not found"):
         open_stereo(tmp_path / "nope.avi", b)
+
+
+def test_missing_camera_device_is_one_line_error():
+    with pytest.raises(InvalidInputError, match=r"camera 98: cannot be opened .*no such device") as e:
+        StereoCameras(98, 99)
+    assert "\n" not in str(e.value)

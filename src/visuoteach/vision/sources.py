@@ -80,10 +80,12 @@ def _open_capture(source: int | str | Path, what: str) -> cv2.VideoCapture:
     if isinstance(source, str | Path) and not str(source).isdigit() and "://" not in str(source):
         if not Path(source).is_file():
             raise DataNotFoundError(f"{what} {source} not found")
-    cap = cv2.VideoCapture(int(source) if str(source).isdigit() else str(source))
+    device = str(source).isdigit()
+    cap = cv2.VideoCapture(int(source) if device else str(source))
     if not cap.isOpened():
         cap.release()
-        raise InvalidInputError(f"{what} {source}: cannot be opened by cv2.VideoCapture (unreadable or no codec)")
+        why = "no such device, or it is busy" if device else "unreadable, or no codec for it"
+        raise InvalidInputError(f"{what} {source}: cannot be opened by cv2.VideoCapture ({why})")
     return cap
 
 
