@@ -144,6 +144,26 @@ def test_real_rig_is_plausible(real_rig):
     m = real_rig.meta
     assert m["board"] == "chessboard:9x6:0.025" and m["skipped"] == [] and len(m["pairs"]) == 14
     assert m["date"].startswith("20")
+    # Per-pair RMS: every pair has all 54 corners, so the overall RMS is their quadratic mean.
+    assert len(m["pair_rms_px"]) == 14
+    assert np.sqrt(np.mean(np.square(m["pair_rms_px"]))) == pytest.approx(real_rig.rms_px, rel=1e-6)
+
+
+def test_real_rig_rectifies_corners_onto_the_same_rows(real_rig, classic):
+    # Independent of the RMS: rectified with the rig, each corner sits on the same image row in both views.
+    # (The classic corners are a different detection from the ones the rig was fitted on.)
+    L, R = real_rig.left, real_rig.right
+    R1, R2, P1, P2, *_ = cv2.stereoRectify(
+        L.K, L.dist, R.K, R.dist, L.image_size, real_rig.T_right_left[:3, :3].copy(),
+        real_rig.T_right_left[:3, 3].reshape(3, 1).copy(),
+    )  # fmt: skip
+    dy = []
+    for vl, vr in zip(classic.left, classic.right, strict=True):
+        a = cv2.undistortPoints(vl.image_points.reshape(-1, 1, 2), L.K, L.dist, R=R1, P=P1).reshape(-1, 2)
+        b = cv2.undistortPoints(vr.image_points.reshape(-1, 1, 2), R.K, R.dist, R=R2, P=P2).reshape(-1, 2)
+        dy.append(a[:, 1] - b[:, 1])
+    dy = np.concatenate(dy)
+    assert np.median(np.abs(dy)) < 0.25 and np.sqrt(np.mean(dy**2)) < 0.4
 
 
 def test_reversed_corner_order_is_repaired(classic):
@@ -201,22 +221,34 @@ CHARUCO = CharucoSpec(8, 6, 0.03, 0.022, "DICT_4X4_50")
 PX_PER_SQUARE = 60
 
 
+_RAYS: dict[int, np.ndarray] = {}
+
+
+def _rays(cam: CameraModel) -> np.ndarray:
+    """Normalised (undistorted) coordinates of the camera's 2x supersampling positions; per camera, not pose."""
+    key = hash((cam.K.tobytes(), cam.dist.tobytes(), cam.image_size))
+    if key not in _RAYS:
+        w, h = cam.image_size
+        xs = (np.arange(2 * w) + 0.5) / 2 - 0.5  # pixel centres at integers
+        ys = (np.arange(2 * h) + 0.5) / 2 - 0.5
+        gx, gy = np.meshgrid(xs, ys)
+        pts = np.stack([gx.ravel(), gy.ravel()], -1).reshape(-1, 1, 2)
+        _RAYS[key] = cv2.undistortPoints(pts, cam.K, cam.dist).reshape(-1, 2)
+    return _RAYS[key]
+
+
 def _render_board(board_img: np.ndarray, cam: CameraModel, T_cam_board: np.ndarray, rng) -> np.ndarray:
     """Image of the board seen by ``cam`` (with its distortion), supersampled 2x, mild blur and noise."""
     w, h = cam.image_size
     m_per_px = CHARUCO.square_m / PX_PER_SQUARE
-    # Camera sample positions at 2x (pixel centres at integers), distorted -> ideal pixels.
-    xs = (np.arange(2 * w) + 0.5) / 2 - 0.5
-    ys = (np.arange(2 * h) + 0.5) / 2 - 0.5
-    gx, gy = np.meshgrid(xs, ys)
-    pts = np.stack([gx.ravel(), gy.ravel()], -1).reshape(-1, 1, 2)
-    ideal = cv2.undistortPoints(pts, cam.K, cam.dist).reshape(-1, 2)  # normalised coordinates
+    ideal = _rays(cam)
     # Plane z = 0 of the board: normalised ray -> board (X, Y) by the inverse of [r1 r2 t].
     H = np.column_stack([T_cam_board[:3, 0], T_cam_board[:3, 1], T_cam_board[:3, 3]])
-    q = np.linalg.solve(H, np.column_stack([ideal, np.ones(len(ideal))]).T).T
-    XY = q[:, :2] / q[:, 2:3]
-    u = (XY[:, 0] / m_per_px - 0.5).reshape(2 * h, 2 * w).astype(np.float32)
-    v = (XY[:, 1] / m_per_px - 0.5).reshape(2 * h, 2 * w).astype(np.float32)
+    Hi = np.linalg.inv(H)
+    x, y = ideal[:, 0], ideal[:, 1]
+    X, Y, Z = (Hi[i, 0] * x + Hi[i, 1] * y + Hi[i, 2] for i in range(3))
+    u = (X / Z / m_per_px - 0.5).reshape(2 * h, 2 * w).astype(np.float32)
+    v = (Y / Z / m_per_px - 0.5).reshape(2 * h, 2 * w).astype(np.float32)
     big = cv2.remap(board_img, u, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=200)
     img = cv2.resize(big, (w, h), interpolation=cv2.INTER_AREA).astype(float)
     img = cv2.GaussianBlur(img, (0, 0), 0.6) + rng.normal(0, 2.0, img.shape)
@@ -292,6 +324,24 @@ def test_rig_file_round_trips_exactly(real_rig, tmp_path):
     assert fs.getNode("rms").real() == real_rig.rms_px
     assert [int(fs.getNode("image_size").at(i).real()) for i in range(2)] == [640, 480]
     fs.release()
+
+
+@pytest.mark.parametrize("name", ["rig.json", "rig.xml", "rig.txt"])
+def test_rig_file_other_formats_round_trip(real_rig, tmp_path, name):
+    save_rig(real_rig, tmp_path / name)
+    back = load_rig(tmp_path / name)
+    assert np.array_equal(back.left.dist, real_rig.left.dist) and back.meta == real_rig.meta
+    assert sorted(p.name for p in tmp_path.iterdir()) == [name]  # no temporary file left behind
+
+
+def test_failed_rig_write_keeps_the_old_file(real_rig, tmp_path):
+    path = tmp_path / "rig.yaml"
+    save_rig(real_rig, path)
+    before = path.read_bytes()
+    bad = StereoRig(real_rig.left, real_rig.right, real_rig.T_right_left, meta={"nested": [[1, 2]]})
+    with pytest.raises(InvalidInputError, match="nested"):
+        save_rig(bad, path)
+    assert path.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["rig.yaml"]
 
 
 def test_rig_without_rms_or_meta_round_trips(tmp_path):
@@ -423,3 +473,19 @@ def test_joint_refinement_beats_fixed_intrinsics_on_truth(charuco_scene):
     assert err["j"] < err["f"]
     ang = {k: se3.rotation_angle(r.T_right_left, truth.T_right_left) for k, r in (("f", fixed), ("j", joint))}
     assert ang["j"] < ang["f"]
+
+
+def test_charuco_pattern_mismatch_is_diagnosed(tmp_path):
+    # OpenCV 4.6 changed the ChArUco pattern for even row counts; the wrong one finds markers but no corner.
+    legacy = CharucoSpec(8, 6, 0.03, 0.022, "DICT_4X4_50", legacy=True)
+    image = cv2.copyMakeBorder(
+        legacy.cv_board().generateImage((480, 360), marginSize=20), 60, 60, 80, 80, cv2.BORDER_CONSTANT, value=255
+    )
+    paths = []
+    for i in range(5):
+        paths.append(tmp_path / f"{i}.png")
+        cv2.imwrite(str(paths[-1]), image)
+    assert detect_board(image, CHARUCO) is None and len(detect_board(image, legacy)) == 35
+    with pytest.raises(DegenerateInputError, match=r"found as charuco:8x6:0.03:0.022:DICT_4X4_50:legacy") as e:
+        calibrate_stereo(paths, paths, CHARUCO)
+    assert "pre-4.6 (legacy)" in str(e.value) and "\n" not in str(e.value)
