@@ -40,6 +40,7 @@ def test_model_is_the_true_dh_table_and_tools_mount_at_their_flange_frame(cell):
         q0 = cell.arm_q(name)
         q = arm.q_home + rng.uniform(-0.4, 0.4, 7)
         cell.set_arm_q(name, q)
+        q = cell.arm_q(name)  # clipped to the limits
         T_world_flange = arm.T_world_base @ arm.truth.fk(q)
         np.testing.assert_allclose(cell.pose(f"{name}/flange"), T_world_flange, atol=1e-9)
         tool = cell.tools[arm.tool]
@@ -147,3 +148,13 @@ def test_time_advances_in_ticks(demo):
 def test_cell_spec_errors():
     with pytest.raises(InvalidInputError, match="unknown variant"):
         sewing_cell("teleoperation")
+
+
+def test_a_new_cell_has_the_needle_in_driver_a():
+    fresh = build_cell(sewing_cell("demonstration"))
+    assert fresh.needle_holder == "driver_a"
+    expected = fresh.pose("driver_a") @ fresh.needle.T_tool_needle()
+    np.testing.assert_allclose(fresh.pose("needle"), expected, atol=1e-12)
+    # The grasp point of the arc lies between the jaw tips (the tool origin).
+    grasp = se3.transform_points(expected, fresh.needle.points(theta=np.array([fresh.needle.grasp_angle_rad])))[0]
+    np.testing.assert_allclose(grasp, fresh.pose("driver_a")[:3, 3], atol=1e-12)

@@ -12,6 +12,7 @@ import sys
 import click
 
 from visuoteach.cli import doctor as _doctor  # noqa: F401  (registers the command)
+from visuoteach.cli import sim as _sim  # noqa: F401  (registers the command)
 from visuoteach.cli._app import app, console, err_console
 from visuoteach.errors import VisuoteachError
 

@@ -154,7 +154,7 @@ class Cell:
         self._T_world_needle = np.eye(4)
         self._dirty = True
         if "driver_a" in tools:
-            self.attach_needle("driver_a")
+            self.attach_needle("driver_a", self._T_tool_needle)
         self._sync()
 
     # -- time -------------------------------------------------------------------------------------------

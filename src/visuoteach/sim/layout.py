@@ -144,7 +144,7 @@ class CellSpec:
     tools_path: Path | None = None
     board: BoardSpec = field(default_factory=BoardSpec)
     third_person: NDArray[np.float64] = field(
-        default_factory=lambda: look_at(np.array([0.75, -0.95, 0.85]), np.array([0.0, 0.05, 0.28]))
+        default_factory=lambda: look_at(np.array([1.25, -1.55, 1.25]), np.array([0.0, 0.1, 0.2]))
     )
 
     def __post_init__(self) -> None:
@@ -161,8 +161,8 @@ class CellSpec:
 # The default scene (metres). The mandrel's axis points at the rig (-y), presenting stitch 0 upwards.
 MANDREL_CENTRE = np.array([0.0, 0.0, 0.30])
 T_WORLD_MANDREL = se3.make(np.column_stack([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]), MANDREL_CENTRE)
-_SHAFT_A = np.array([0.75, 0.25, -0.60])  # driver A comes in from the upper left, B from the upper right
-_SHAFT_B = np.array([-0.75, 0.25, -0.60])
+_SHAFT_A = np.array([0.90, 0.15, -0.35])  # driver A comes in from the upper left, B from the upper right
+_SHAFT_B = np.array([-0.90, 0.15, -0.35])
 T_WORLD_DRIVER_A = _frame(_SHAFT_A, [0.0, 0.0, 1.0], MANDREL_CENTRE + np.array([-0.012, -0.004, 0.016]))
 T_WORLD_DRIVER_B = _frame(_SHAFT_B, [0.0, 0.0, 1.0], MANDREL_CENTRE + np.array([0.012, 0.004, 0.016]))
 
