@@ -226,3 +226,36 @@ def test_calibration_views_show_the_board_where_the_truth_says(cell):
     # The scene is back as it was: the board is hidden again.
     assert cell.pose("board")[2, 3] < -5
     cam.close()
+
+
+def test_motion_blur_averages_the_exposure(cell, detector):
+    face_camera(cell, "driver_b", 0, PLACES["driver_b"])
+    T0 = cell.pose("driver_b")
+    x_world = cell.T_world_cam()[:3, 0]
+    t0 = cell.t
+    times = t0 + np.array([0.0, 1.0])
+    cell.play("driver_b", times, np.stack([T0, se3.make(T0[:3, :3], T0[:3, 3] + 0.04 * x_world)]))
+    cam = SimCamera(cell, CameraConfig(noise_std=0.0, blur_samples=3, exposure_s=0.03))
+    f = cam.read()
+    cell.stop("driver_b")
+    k = round((f.left.t_capture + 0.015) * 30)  # the exposure ends at the nominal frame time
+    assert f.left.t_capture == pytest.approx(k / 30 - 0.015, abs=1.01e-3)
+    marker = int(cell.tools["driver_b"].ids[0])
+    seen = detect(detector, f.left.image)[marker]
+    T_mid = se3.make(T0[:3, :3], T0[:3, 3] + 0.04 * (f.left.t_capture - t0) * x_world)
+    P = se3.transform_points(se3.inv(cell.T_world_cam()) @ T_mid, cell.tools["driver_b"].corners_tool()[0])
+    assert np.abs(seen - cam.true_rig().left.project(P)).max() < 1.5
+    # Smeared: against a sharp render at mid-exposure, more of the marker's pixels are grey, not black or white.
+    cell.set_pose("driver_b", T_mid)
+    still = SimCamera(cell, CameraConfig(noise_std=0.0), streaming=False)
+    sharp = still.capture().left.image
+    x0, y0 = seen.min(axis=0).astype(int) - 2
+    x1, y1 = seen.max(axis=0).astype(int) + 3
+
+    def grey_fraction(img):
+        patch = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)[y0:y1, x0:x1]
+        return np.mean((patch > 60) & (patch < 190))
+
+    assert grey_fraction(f.left.image) > 1.2 * grey_fraction(sharp)
+    still.close()
+    cam.close()

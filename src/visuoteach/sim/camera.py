@@ -153,7 +153,7 @@ class SimCamera:
             for _ in range(4)
         ]
         self._period = 1.0 / self.config.rate_hz
-        self._k = int(np.ceil(cell.t / self._period - 1e-9))
+        self._k = self._first_frame()
         self._sub = 0
         self._acc: list[NDArray[np.float64]] = []
         self._acc_t: list[float] = []
@@ -188,6 +188,15 @@ class SimCamera:
             else:
                 self.cell.advance_to(max(self.next_due(), now) + self.config.latency_s)
 
+    def poll(self) -> StereoFrame | None:
+        """The next pair if it has been delivered by now, else None (never advances the cell)."""
+        if not self._streaming:
+            return None
+        now = self.cell.t
+        if not self._pending or self._pending[0].t_delivery > now + 1e-9:
+            return None
+        return self.read()
+
     def close(self) -> None:
         """Stop exposing and free the renderer."""
         self.stop()
@@ -199,7 +208,7 @@ class SimCamera:
     def start(self) -> None:
         """Start exposing frames on the cell's clock."""
         if not self._streaming:
-            self._k = int(np.ceil(self.cell.t / self._period - 1e-9))
+            self._k = self._first_frame()
             self._sub = 0
             self.cell.add_listener(self)
             self._streaming = True
@@ -210,6 +219,11 @@ class SimCamera:
             self.cell.remove_listener(self)
             self._streaming = False
             self._pending.clear()
+
+    def _first_frame(self) -> int:
+        """Index of the first frame whose whole exposure lies ahead of the cell's time."""
+        lead = self.config.exposure_s if self.config.blur_samples > 1 else 0.0
+        return int(np.ceil((self.cell.t + lead) / self._period - 1e-9))
 
     def _sample_times(self, k: int) -> NDArray[np.float64]:
         n, e = self.config.blur_samples, self.config.exposure_s

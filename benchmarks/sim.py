@@ -1,0 +1,115 @@
+"""Simulated cell benchmarks: stereo render time of the three-arm sewing cell and the real-time factor of
+the whole simulated loop (1 kHz joint servo + three robots commanded every tick + 30 Hz stereo frames).
+
+Run: ``MUJOCO_GL=egl PYTHONPATH=src python benchmarks/sim.py``. Medians; baselines are measured in the
+same process (MuJoCo's default render settings; the loop without cameras).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import mujoco
+import numpy as np
+
+from _timing import median_time_s, report
+from visuoteach.sim import CameraConfig, SimCamera, SimClock, SimRobot, build_cell, sewing_cell
+
+
+def render_default_mujoco(cell, size=(640, 480)):
+    """Both views with MuJoCo's defaults: 28 x 16 tessellation, 4x multisampling, shadows on."""
+    m = cell.model
+    saved = (m.vis.quality.numslices, m.vis.quality.numstacks, m.vis.quality.offsamples, m.light_castshadow.copy())
+    m.vis.quality.numslices, m.vis.quality.numstacks, m.vis.quality.offsamples = 28, 16, 4
+    m.light_castshadow[:] = 1
+    m.vis.quality.shadowsize = 4096
+    r = mujoco.Renderer(m, size[1], size[0])
+    (m.vis.quality.numslices, m.vis.quality.numstacks, m.vis.quality.offsamples) = saved[:3]
+
+    def both():
+        for cam in ("left", "right"):
+            r.update_scene(cell.data, camera=cam)
+            r.render()
+
+    t = median_time_s(both, repeat=15)
+    r.close()
+    m.light_castshadow[:] = saved[3]
+    m.vis.quality.shadowsize = 0
+    return t
+
+
+def loop_rtf(cell, camera: SimCamera | None, seconds: float) -> tuple[float, float]:
+    """Simulated seconds per wall second of a control loop commanding every robot at 1 kHz, and the CPU
+    seconds (all threads of this process, the renderer's included) spent per simulated second."""
+    robots = [SimRobot(cell, n) for n in cell.arms]
+    clock = SimClock(cell)
+    q0 = [r.state().q for r in robots]
+    t0_sim = clock.now()
+    frames = 0
+    wall, cpu = time.perf_counter(), time.process_time()
+    while clock.now() < t0_sim + seconds:
+        t = clock.now()
+        for r, q in zip(robots, q0, strict=True):
+            r.command_joints(q + 0.05 * np.sin(2 * np.pi * 0.5 * (t - t0_sim)))
+        clock.sleep_until(t + 0.001)
+        if camera is not None and camera.poll() is not None:
+            frames += 1
+    wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+    if camera is not None:
+        expected = int(seconds * camera.config.rate_hz) - int(camera.config.latency_s * camera.config.rate_hz) - 1
+        assert frames >= expected, (frames, expected)
+    return seconds / wall, cpu / seconds
+
+
+def main() -> None:
+    t0 = time.perf_counter()
+    cell = build_cell(sewing_cell("robots"))
+    print(f"build the 3-arm sewing cell                    {time.perf_counter() - t0:8.2f} s")
+
+    cam = SimCamera(cell, CameraConfig(noise_std=2.0), streaming=False)
+    state = cell.snapshot_state()
+    t_stereo = median_time_s(lambda: cam._render_states([state], 0), repeat=30)
+    t_default = render_default_mujoco(cell)
+    report("stereo 640x480, ours (noise, BGR)", t_stereo, t_default, "MuJoCo defaults")
+
+    def one_view():
+        cell.restore_into(state, cam._data)
+        cam._render_one(cam._cam_ids[0])
+
+    t_view = median_time_s(one_view, repeat=30)
+    rgb = cam._render_one(cam._cam_ids[0]).copy()
+    t_finish = median_time_s(lambda: cam._finish(rgb, 0, 0), repeat=30)
+    print(f"  one view: render + read back                 {t_view * 1e3:8.2f} ms")
+    print(f"  one view: noise + RGB->BGR                   {t_finish * 1e3:8.2f} ms")
+    cam.close()
+
+    blur = SimCamera(cell, CameraConfig(noise_std=2.0, blur_samples=4), streaming=False)
+    t_blur = median_time_s(lambda: blur._render_states([state] * 4, 0), repeat=10)
+    report("stereo with 4-sample motion blur", t_blur, t_stereo, "no blur (ours)")
+    blur.close()
+    dist = SimCamera(cell, CameraConfig(noise_std=2.0, dist=(-0.12, 0.08, 0.0, 0.0, 0.0)), streaming=False)
+    t_dist = median_time_s(lambda: dist._render_states([state], 0), repeat=15)
+    report(f"stereo with lens distortion ({dist._render_size[0]}x{dist._render_size[1]})", t_dist, t_stereo, "none")
+    dist.close()
+
+    seconds = 3.0
+    rtf_phys, cpu_phys = loop_rtf(cell, None, seconds)
+    cam = SimCamera(cell, CameraConfig(noise_std=2.0))
+    rtf_full, cpu_full = loop_rtf(cell, cam, seconds)
+    cam.close()
+    print(f"loop, 3 robots at 1 kHz, no camera             real-time factor x{rtf_phys:7.2f}   cpu {cpu_phys:5.2f} s/s")
+    print(f"loop, 3 robots at 1 kHz + 30 Hz stereo         real-time factor x{rtf_full:7.2f}   cpu {cpu_full:5.2f} s/s")
+    print(
+        f"  wall per simulated second: physics {1e3 / rtf_phys:6.1f} ms, "
+        f"cameras {1e3 / rtf_full - 1e3 / rtf_phys:6.1f} ms"
+    )
+    print(f"  uncontended lower bound (all CPU time serial): real-time factor x{1.0 / cpu_full:5.2f}   (goal >= 1.0)")
+    load = os.getloadavg()[0]
+    print(f"  (load average during the run: {load:.1f} on {os.cpu_count()} cores; other processes share them)")
+
+
+if __name__ == "__main__":
+    main()
