@@ -127,3 +127,27 @@ def test_seeded_cells_are_identical_and_seeds_differ():
     np.testing.assert_array_equal(a.pose("X/flange"), b.pose("X/flange"))
     assert not np.allclose(a.arms["X"].truth.d, c.arms["X"].truth.d)
     assert se3.translation_distance(a.arms["X"].T_world_base, a.arms["X"].T_world_base_nominal) > 1e-5
+
+
+def test_arm_c_presents_each_slot_pair_where_the_first_one_was(cell):
+    """Programmed from the mandrel design, run open loop: the pair lands within the kinematic error."""
+    from visuoteach.sim.robot import T_tool_presented, present_slot_pair
+
+    robot, clock, design = SimRobot(cell, "C"), SimClock(cell), cell.design
+    cell.set_arm_q("C", cell.arms["C"].q_home)
+    home = robot.state().T_base_ee
+    T_world_stitch0 = cell.pose("mandrel") @ design.T_mandrel_stitch(0)
+    # The motion in the mandrel frame is a turn about its axis and a shift along it.
+    M = T_tool_presented(design, 9)
+    np.testing.assert_allclose(M[:3, 2], [0, 0, 1], atol=1e-12)
+    np.testing.assert_allclose(M[:2, 3], [0, 0], atol=1e-12)
+    for pair in (3, 9, 0):
+        present_slot_pair(robot, clock, design, pair, home, duration_s=0.3)
+        clock.sleep_until(clock.now() + 0.05)
+        T_world_stitch = cell.pose("mandrel") @ design.T_mandrel_stitch(pair)
+        # A pure turn is joint 7's alone (exact); a shift along the axis to the next ring is open loop.
+        assert se3.translation_distance(T_world_stitch, T_world_stitch0) < 0.003
+        normal_angle = np.arccos(np.clip(T_world_stitch[:3, 2] @ T_world_stitch0[:3, 2], -1, 1))
+        assert normal_angle < np.radians(0.5)
+        assert robot.joint_limits[6, 0] < robot.state().q[6] < robot.joint_limits[6, 1]
+    cell.set_arm_q("C", cell.arms["C"].q_home)

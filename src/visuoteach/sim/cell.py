@@ -39,6 +39,9 @@ from visuoteach.vision.tools import ToolBody, default_tools_path, load_tools
 __all__ = ["DT_S", "ArmState", "Cell", "build_cell"]
 
 DT_S = 0.001  # the control and physics tick: 1 kHz
+# As-built errors: joint offsets and twists (rad) per metre of link length or offset error. Encoder zero
+# offsets of a few mrad are what an uncalibrated arm mostly gets wrong; lengths are machined to ~1 mm.
+ANGLE_PER_LENGTH = 1.0
 JAW_OPEN_RAD = 0.35
 JAW_SPEED_RAD_S = 3.5  # a motorised driver opens or closes in 0.1 s
 GROUP_SCENE, GROUP_BOARD = 0, 3
@@ -547,7 +550,9 @@ def build_cell(spec: CellSpec) -> Cell:
         q_nom = _solve_home(nominal, a.T_world_base, home, T_ee_tool, a.q_seed, f"arm {a.name}")
         q_ref = q_nom + rng.uniform(-a.workspace_rad, a.workspace_rad, (40, 7))
         q_ref = np.clip(q_ref, nominal.limits[:, 0], nominal.limits[:, 1])
-        truth = as_built(nominal, rng, spec.kinematic_error_m, q_ref, T_ee_tool)
+        truth = as_built(
+            nominal, rng, spec.kinematic_error_m, q_ref, T_ee_tool, angle_per_length_rad_m=ANGLE_PER_LENGTH
+        )
         dT = se3.from_rotvec(rng.normal(0, spec.base_error_rad, 3), rng.normal(0, spec.base_error_m, 3))
         T_world_base = a.T_world_base @ dT
         q_home = _solve_home(truth, T_world_base, home, T_ee_tool, q_nom, f"arm {a.name} (as built)", search=False)

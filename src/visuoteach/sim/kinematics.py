@@ -106,12 +106,16 @@ class DHTable:
         """A copy with every ``d``, ``a`` offset by N(0, ``length_m``) and ``theta``, ``alpha`` by
         N(0, ``angle_rad``): the as-built arm that its datasheet table describes only approximately."""
         n = self.n_joints
+        # The flange's own offset and tilt (a_7, alpha_7) stay exact: a machined flange on the joint-7
+        # axis, so a tool spun by joint 7 spins about its own axis, as on the real arm.
+        flange = np.ones(n)
+        flange[-1] = 0.0
         return replace(
             self,
             d=self.d + rng.normal(0.0, length_m, n),
-            a=self.a + rng.normal(0.0, length_m, n),
+            a=self.a + flange * rng.normal(0.0, length_m, n),
             theta=self.theta + rng.normal(0.0, angle_rad, n),
-            alpha=self.alpha + rng.normal(0.0, angle_rad, n),
+            alpha=self.alpha + flange * rng.normal(0.0, angle_rad, n),
         )
 
     def scaled_error(self, other: DHTable, s: float) -> DHTable:
@@ -202,12 +206,13 @@ def solve_ik(
     nullspace_gain: float = 0.05,
     tol_m: float = 1e-6,
     tol_rad: float = 1e-5,
+    q_rest: NDArray[np.float64] | None = None,
 ) -> IKResult:
     """Damped least-squares inverse kinematics on a DH table, from the seed ``q0``.
 
     Each step solves ``(J J^T + lambda^2 I) y = e``, ``dq = J^T y`` for the pose error ``e`` (position,
-    rotation vector, base frame), plus a null-space pull of the redundant joint towards ``q0`` (so repeated
-    solves along a path stay on one elbow branch). Joint limits are not imposed here: callers check them
+    rotation vector, base frame), plus a null-space pull of the redundant joint towards ``q_rest`` (so
+    repeated solves along a path stay on one elbow branch). Joint limits are not imposed here: callers check them
     and report a violation instead of silently clamping.
 
     Parameters
@@ -217,6 +222,9 @@ def solve_ik(
         Target flange pose in the base frame.
     q0 : ndarray, shape (7,)
         Seed (rad), normally the current joint positions.
+    q_rest : ndarray, shape (7,), optional
+        Posture the redundant joint is pulled towards in the null space (the seed when None); a fixed
+        rest posture keeps a long sequence of solves from drifting along the self-motion.
 
     Returns
     -------
@@ -224,7 +232,7 @@ def solve_ik(
         The best solution found and its residual (check :meth:`IKResult.ok`).
     """
     q = np.asarray(q0, dtype=float).copy()
-    q_seed = q.copy()
+    q_seed = q.copy() if q_rest is None else np.asarray(q_rest, dtype=float)
     R_t, p_t = T_base_ee[:3, :3], T_base_ee[:3, 3]
     lam2 = damping**2
     best = (np.inf, q.copy(), np.inf, np.inf)
