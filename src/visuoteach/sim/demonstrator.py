@@ -33,8 +33,9 @@ primitive 1 share their tool states, so the boundary between cycles is in the gr
 The person
 ----------
 - Free motions (approaches, carries, retreats) are minimum-jerk between end poses that vary per cycle
-  (``endpoint_m``, ``endpoint_rad``), with a smooth deviation that peaks mid-move (``via_m``, ``via_rad``;
-  bump ``16 tau^2 (1 - tau)^2``, zero with zero velocity at both ends): large variability while approaching.
+  (``endpoint_m``, ``endpoint_rad``), with a smooth deviation (``via_m``, ``via_rad``) that is zero with
+  zero velocity at both ends and peaks early in moves that arrive at the mandrel, late in moves that leave
+  it, mid-move otherwise: large variability while approaching that settles before the needle arrives.
 - Piercing (insert and pull-through) follows the needle's circle with a per-cycle error of the needle's
   placement (``precise_m``, ``precise_rad``) and a tiny mid-move deviation: small variability in contact.
 - Physiological tremor: band-limited (8-12 Hz) noise, ``tremor_m`` RMS per axis, on the hand holding the
@@ -245,8 +246,18 @@ def _minjerk(tau: NDArray[np.float64]) -> NDArray[np.float64]:
     return tau**3 * (10.0 - 15.0 * tau + 6.0 * tau**2)
 
 
-def _bump(tau: NDArray[np.float64]) -> NDArray[np.float64]:
+def _bump(tau: NDArray[np.float64], shape: str = "mid") -> NDArray[np.float64]:
+    """A deviation profile, 0 with zero slope at both ends, peak 1: mid-move, early or late.
+
+    ``"early"`` (``tau^2 (1 - tau)^4``, peak at 1/3) is for moves that end at the mandrel: the hand settles
+    before it arrives, its deviation 1 % of the peak with 10 % of the time left; ``"late"`` mirrors it for
+    moves that leave the mandrel.
+    """
     tau = np.clip(tau, 0.0, 1.0)
+    if shape == "late":
+        tau = 1.0 - tau
+    if shape in ("early", "late"):
+        return 729.0 / 16.0 * tau**2 * (1.0 - tau) ** 4
     return 16.0 * tau**2 * (1.0 - tau) ** 2
 
 
@@ -295,14 +306,14 @@ class _Track:
     def hold(self, t0: float, t1: float, T: NDArray[np.float64]) -> None:
         self.T[self.idx(t0, t1)] = T
 
-    def move(self, t0, t1, T0, T1, dev=None) -> None:
+    def move(self, t0, t1, T0, T1, dev=None, shape: str = "mid") -> None:
         i = self.idx(t0, t1)
         tau = (self.times[i] - t0) / (t1 - t0)
         T = se3.interpolate(T0, T1, _minjerk(tau))
         if dev is None:
             self.T[i] = T
             return
-        b = _bump(tau)[:, None]
+        b = _bump(tau, shape)[:, None]
         self.T[i] = _perturb(T, b * dev[0], b * dev[1])
 
     def arc(self, t0, t1, T_world_stitch, geo: StitchGeometry, phi0: float, phi1: float, dev) -> None:
@@ -401,8 +412,9 @@ def demonstrate(
         end = g + d["ret"] + cfg.dwell_s
         steps[i] = [a, b, c, dd, e, f, g, end]
         t = end
-    dt = 1.0 / cfg.rate_hz
-    times = np.arange(int(np.floor(t / dt)) + 1) * dt
+    # Boundaries on the sample grid, so events fall on samples and every phase starts exactly at its event.
+    steps = np.round(steps * cfg.rate_hz) / cfg.rate_hz
+    times = np.arange(int(np.round(steps[-1, -1] * cfg.rate_hz)) + 1) / cfg.rate_hz
     n = len(times)
 
     # Tremor: one band-limited source for the hand holding the needle, one per free hand.
@@ -473,7 +485,7 @@ def demonstrate(
         N_pulled = arc @ geo.T_stitch_needle(geo.phi_pulled)
         mandrel.hold(a, g, M[i])
         # (a) A approaches.
-        needle_nom.move(a, b, N_start, N_ins, person.vec(cfg.via_m, cfg.via_rad))
+        needle_nom.move(a, b, N_start, N_ins, person.vec(cfg.via_m, cfg.via_rad), "early")
         # (b) A inserts; B approaches a pre-grasp pose, then slides on near the tip.
         t_ins = b + du["insert"]
         insert_bounds[i] = b, t_ins
@@ -483,7 +495,7 @@ def demonstrate(
         B_grasp = _perturb(B_grasp, B_grasp[:3, :3] @ (cfg.grasp_error_m * rng.standard_normal(3)), np.zeros(3))
         B_pre = in_stitch(i, [0.0, 0.0, cfg.pregrasp_up_m]) @ B_grasp @ se3.make(None, [0, 0, -cfg.pregrasp_back_m])
         free[DRIVER_B].hold(a, b, B_rest)
-        free[DRIVER_B].move(b, t_ins, B_rest, B_pre, person.vec(cfg.via_m, cfg.via_rad))
+        free[DRIVER_B].move(b, t_ins, B_rest, B_pre, person.vec(cfg.via_m, cfg.via_rad), "early")
         t_bf = t_ins + du["b_pause"]
         free[DRIVER_B].hold(t_ins, t_bf, B_pre)
         free[DRIVER_B].move(t_bf, c, B_pre, B_grasp, person.vec(0.1 * cfg.via_m, 0.1 * cfg.via_rad))
@@ -497,7 +509,7 @@ def demonstrate(
             W_stitch[i] @ se3.make(None, cfg.handover_offset_m) @ N_phi0, cfg.endpoint_m, cfg.endpoint_rad
         )
         t_carry = e + du["carry"]
-        needle_nom.move(e, t_carry, N_pulled, N_hand, person.vec(cfg.via_m, cfg.via_rad))
+        needle_nom.move(e, t_carry, N_pulled, N_hand, person.vec(cfg.via_m, cfg.via_rad), "late")
         needle_nom.hold(t_carry, g, N_hand)
         G_a_next = person.grasp(needle)
         A_grasp = N_hand @ se3.inv(G_a_next)
@@ -545,7 +557,7 @@ def demonstrate(
         A_back = in_stitch(i, [0.0, 0.0, 0.010]) @ A_rel @ se3.make(None, [0, 0, -cfg.pregrasp_back_m])
         t_wd = d_ + du["withdraw"]
         free[DRIVER_A].move(d_, t_wd, A_rel, A_back, person.vec(0.2 * cfg.via_m, 0.2 * cfg.via_rad))
-        free[DRIVER_A].move(t_wd, t_carry, A_back, A_pre, person.vec(cfg.via_m, cfg.via_rad))
+        free[DRIVER_A].move(t_wd, t_carry, A_back, A_pre, person.vec(cfg.via_m, cfg.via_rad), "early")
         t_af = t_carry + 0.15 * du["a_final"]
         free[DRIVER_A].hold(t_carry, t_af, A_pre)
         free[DRIVER_A].move(t_af, f, A_pre, A_grasp, person.vec(0.1 * cfg.via_m, 0.1 * cfg.via_rad))
@@ -569,7 +581,7 @@ def demonstrate(
         events.append(ToolEvent(float(times[jg]), DRIVER_B, "open"))
         B_open = T_N[jg - 1] @ se3.inv(G_b[i])
         t_br = g + 0.8 * du["ret"]
-        free[DRIVER_B].move(g, t_br, B_open, B_rest_next, person.vec(cfg.via_m, cfg.via_rad))
+        free[DRIVER_B].move(g, t_br, B_open, B_rest_next, person.vec(cfg.via_m, cfg.via_rad), "late")
         free[DRIVER_B].hold(t_br, np.inf, B_rest_next)
         G_a_cur = G_a_re[i]
         t_stop = end if i < n_cycles - 1 else np.inf

@@ -1,0 +1,183 @@
+"""The simulated demonstrator: Table I cycles, variability where the paper says, tremor, seeded runs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from visuoteach.demo.events import holder_timeline
+from visuoteach.errors import InvalidInputError
+from visuoteach.geometry import se3
+from visuoteach.sim.demonstrator import DemonstratorConfig, demonstrate, presenting_mandrel_poses
+from visuoteach.vision.sewing import load_sewing_objects
+
+DESIGN, NEEDLE = load_sewing_objects()
+CFG = DemonstratorConfig(rate_hz=200.0)
+T_WORLD_STITCH = se3.from_rotvec([0.0, 0.0, 0.4], [0.05, -0.02, 0.25])
+N_CYCLES = 5
+PAIRS = [0, 1, 2, 9, 17]
+
+
+@pytest.fixture(scope="module")
+def demo():
+    M = presenting_mandrel_poses(DESIGN, T_WORLD_STITCH, PAIRS)
+    return demonstrate(DESIGN, NEEDLE, N_CYCLES, M, seed=7, pairs=PAIRS, config=CFG)
+
+
+TABLE_I = [
+    ({"driver_a": "closed", "driver_b": "open"}, "driver_a"),  # 1 (a, b)
+    ({"driver_a": "closed", "driver_b": "closed"}, "driver_a"),  # 2 (c)
+    ({"driver_a": "open", "driver_b": "closed"}, "driver_b"),  # 3 (d, e)
+    ({"driver_a": "closed", "driver_b": "closed"}, "driver_b"),  # 4 (f)
+    ({"driver_a": "closed", "driver_b": "open"}, "driver_a"),  # 5 (g)
+]
+
+
+def test_events_give_the_five_primitives_of_table_i_per_cycle(demo):
+    timeline = holder_timeline(demo.events, demo.initial_states, demo.initial_holder)
+    assert len(demo.events) == 4 * N_CYCLES
+    for i in range(N_CYCLES):
+        t0, t1 = demo.cycle_window(i)
+        # The state in force at the cycle's start, then after each event inside the cycle.
+        start = [s for s in timeline if s[0] <= t0][-1]
+        inside = [s for s in timeline if t0 < s[0] < t1]
+        got = [(states, holder) for _, states, holder in [start, *inside]]
+        assert got == TABLE_I, f"cycle {i}"
+        # The events sit on the ground-truth primitive boundaries.
+        np.testing.assert_allclose([s[0] for s in inside], demo.primitive_bounds[i, 1:5])
+    assert np.all(np.diff(demo.primitive_bounds.ravel()) >= 0)
+
+
+def test_every_demonstrated_stitch_passes_the_sewing_check(demo):
+    results = demo.check(NEEDLE)
+    assert [r.pair_index for r in results] == PAIRS
+    for r in results:
+        assert r.success, r.detail
+        assert 0 < r.min_clearance_m < demo.geometry.clearance_m
+        # Jaws close within tremor and grasp error of the wire: well inside the 1 mm tolerance.
+        assert len(r.handover_offsets_m) == 2 and max(r.handover_offsets_m) < 0.8e-3
+
+
+def test_needle_moves_with_its_holder(demo):
+    timeline = holder_timeline(demo.events, demo.initial_states, demo.initial_holder)
+    change_t = np.array([s[0] for s in timeline[1:]])
+    k = np.searchsorted(change_t, demo.times, side="right")  # state index in force at each sample
+    tools = demo.tool_poses
+    for j, (_, states, holder) in enumerate(timeline):
+        sel = k == j
+        if not sel.any():
+            continue
+        # The grasp of this cycle: the relative pose is constant while a jaw is closed.
+        for tool in ("driver_a", "driver_b"):
+            if states[tool] != "closed":
+                continue
+            rel = se3.inv(tools[tool][sel]) @ demo.T_world_needle[sel]
+            assert np.abs(rel - rel[0]).max() < 1e-9, (j, tool)
+        assert holder is not None
+    # The recorded grasps are those relative poses, and A's grasp changes from cycle to cycle.
+    for i in range(N_CYCLES):
+        t_c = demo.primitive_bounds[i, 1]
+        j = int(np.searchsorted(demo.times, t_c))
+        np.testing.assert_allclose(
+            se3.inv(demo.T_world_driver_b[j]) @ demo.T_world_needle[j], demo.T_tool_needle_b[i], atol=1e-12
+        )
+        np.testing.assert_allclose(
+            se3.inv(demo.T_world_driver_a[j]) @ demo.T_world_needle[j], demo.T_tool_needle_a[i], atol=1e-12
+        )
+    np.testing.assert_allclose(demo.T_tool_needle_a[1:], demo.T_tool_needle_a_regrasp[:-1])
+    grasp_angles = np.arctan2(demo.T_tool_needle_a[:, 1, 0], demo.T_tool_needle_a[:, 0, 0])
+    assert np.std(grasp_angles) > 0.01
+
+
+def test_motion_is_smooth_and_continuous(demo):
+    for name, T in demo.bodies().items():
+        assert np.all(np.isfinite(T)), name
+        step = np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=1) * CFG.rate_hz
+        assert step.max() < 0.3, f"{name}: {step.max():.3f} m/s"  # a hand, not a jump
+        np.testing.assert_allclose(
+            T[:, :3, :3] @ np.swapaxes(T[:, :3, :3], 1, 2), np.broadcast_to(np.eye(3), (len(T), 3, 3)), atol=1e-9
+        )
+
+
+def _stitch_frame_tip(demo, i, t):
+    """The needle tip in cycle i's stitch frame at times t, shape (len(t), 3)."""
+    P = demo.poses_at(t)
+    T_sn = se3.inv(P["mandrel"] @ DESIGN.T_mandrel_stitch(int(demo.pairs[i]))) @ P["needle"]
+    return se3.transform_points(T_sn, NEEDLE.tip)
+
+
+def test_spread_is_large_approaching_and_small_piercing(demo):
+    phase = np.linspace(0.05, 0.95, 40)
+    approach = np.stack(
+        [
+            _stitch_frame_tip(demo, i, demo.step_bounds[i, 0] + phase * np.diff(demo.step_bounds[i, :2]))
+            for i in range(N_CYCLES)
+        ]
+    )
+    insert = np.stack(
+        [
+            _stitch_frame_tip(demo, i, demo.insert_bounds[i, 0] + phase * np.diff(demo.insert_bounds[i]))
+            for i in range(N_CYCLES)
+        ]
+    )
+    spread_approach = np.linalg.norm(approach.std(axis=0), axis=1).mean()
+    spread_insert = np.linalg.norm(insert.std(axis=0), axis=1).mean()
+    assert spread_approach > 2e-3  # millimetres while approaching
+    assert spread_insert < 0.1e-3  # tens of micrometres while piercing
+    assert spread_approach > 30 * spread_insert
+
+
+def test_tremor_is_physiological(demo):
+    # B rests, untouched, through step (a) of the first cycle: what moves it is tremor.
+    t0, t1 = demo.step_bounds[0, 0], demo.step_bounds[0, 1]
+    sel = (demo.times >= t0) & (demo.times < t1)
+    p = demo.T_world_driver_b[sel, :3, 3]
+    p = p - p.mean(axis=0)
+    rms = np.sqrt((p**2).mean(axis=0))
+    assert np.all((rms > 0.1e-3) & (rms < 0.3e-3)), rms
+    spec = np.abs(np.fft.rfft(p, axis=0)) ** 2
+    f = np.fft.rfftfreq(len(p), 1.0 / CFG.rate_hz)
+    in_band = spec[(f >= 7.5) & (f <= 12.5)].sum() / spec.sum()
+    assert in_band > 0.9
+
+
+def test_mandrel_presents_each_pair_at_the_same_place(demo):
+    for i in range(N_CYCLES):
+        t = np.linspace(demo.primitive_bounds[i, 0] + 1e-3, demo.primitive_bounds[i, 4] - 1e-3, 7)
+        M = demo.poses_at(t)["mandrel"]
+        W = M @ DESIGN.T_mandrel_stitch(int(demo.pairs[i]))
+        np.testing.assert_allclose(W, np.broadcast_to(T_WORLD_STITCH, W.shape), atol=1e-7)
+
+
+def test_poses_at_interpolates_the_samples(demo):
+    j = 1234
+    P = demo.poses_at(demo.times[[j, j + 1]])
+    np.testing.assert_allclose(P["needle"][0], demo.T_world_needle[j], atol=1e-12)
+    mid = demo.poses_at(0.5 * (demo.times[j] + demo.times[j + 1]))["driver_a"][0]
+    np.testing.assert_allclose(
+        mid[:3, 3], 0.5 * (demo.T_world_driver_a[j, :3, 3] + demo.T_world_driver_a[j + 1, :3, 3])
+    )
+
+
+def test_seeded_runs_are_identical():
+    M = np.eye(4)
+    cfg = DemonstratorConfig(rate_hz=100.0)
+    a = demonstrate(DESIGN, NEEDLE, 2, M, seed=3, config=cfg)
+    b = demonstrate(DESIGN, NEEDLE, 2, M, seed=3, config=cfg)
+    c = demonstrate(DESIGN, NEEDLE, 2, M, seed=4, config=cfg)
+    for name, T in a.bodies().items():
+        np.testing.assert_array_equal(T, b.bodies()[name])
+    assert a.events == b.events
+    np.testing.assert_array_equal(a.T_tool_needle_b, b.T_tool_needle_b)
+    assert a.events != c.events
+
+
+def test_bad_inputs():
+    with pytest.raises(InvalidInputError, match="n_cycles"):
+        demonstrate(DESIGN, NEEDLE, 0, np.eye(4))
+    with pytest.raises(InvalidInputError, match="pairs"):
+        demonstrate(DESIGN, NEEDLE, 2, np.eye(4), pairs=[0, 99])
+    with pytest.raises(InvalidInputError, match="T_world_mandrel"):
+        demonstrate(DESIGN, NEEDLE, 2, np.eye(4)[None].repeat(3, 0))
+    with pytest.raises(InvalidInputError, match="rate_hz"):
+        DemonstratorConfig(rate_hz=30.0)
