@@ -36,11 +36,13 @@ The person
   (``endpoint_m``, ``endpoint_rad``), with a smooth deviation (``via_m``, ``via_rad``) that is zero with
   zero velocity at both ends and peaks early in moves that arrive at the mandrel, late in moves that leave
   it, mid-move otherwise: large variability while approaching that settles before the needle arrives.
+  Near the mandrel the deviation bows away from its surface, never into it (reaching paths arc over).
 - Piercing (insert and pull-through) follows the needle's circle with a per-cycle error of the needle's
   placement (``precise_m``, ``precise_rad``) and a tiny mid-move deviation: small variability in contact.
 - Physiological tremor: band-limited (8-12 Hz) noise, ``tremor_m`` RMS per axis, on the hand holding the
-  needle (applied about the needle's centre) and on a free hand; the hand is braced while the needle is in
-  the mandrel (``braced_factor``). A free hand's tremor ramps in after it lets go, so poses stay continuous.
+  needle (applied about the needle's centre) and on a free hand; the hands are braced (``braced_factor``)
+  while the needle is in the mandrel and while one hand closes on the needle the other holds. A free
+  hand's tremor ramps in after it lets go, so poses stay continuous.
 - Timing: every segment's duration is scaled by a log-normal factor (``timing_sigma``).
 - Grasps: A holds the needle at an arc angle and tilt about the wire that differ per cycle
   (``grasp_angle_sigma_rad``, ``grasp_tilt_sigma_rad``); the grasp actually recorded is the relative pose
@@ -92,8 +94,8 @@ class DemonstratorConfig:
     via_rad: float = float(np.radians(6.0))
     endpoint_m: float = 0.004
     endpoint_rad: float = float(np.radians(4.0))
-    precise_m: float = 0.00002
-    precise_rad: float = float(np.radians(0.2))
+    precise_m: float = 0.00001
+    precise_rad: float = float(np.radians(0.1))
     tremor_m: float = 0.00015
     tremor_rad: float = float(np.radians(0.05))
     tremor_band_hz: tuple[float, float] = (8.0, 12.0)
@@ -282,6 +284,12 @@ class _Person:
     def vec(self, sigma_m: float, sigma_rad: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         return sigma_m * self.rng.standard_normal(3), sigma_rad * self.rng.standard_normal(3)
 
+    def vec_above(self, sigma_m: float, sigma_rad: float, normal: NDArray[np.float64]):
+        """A deviation whose component along ``normal`` (the mandrel surface's) points away from it."""
+        dv, dw = self.vec(sigma_m, sigma_rad)
+        dn = dv @ normal
+        return dv + (abs(dn) - dn) * normal, dw
+
     def noisy(self, T: NDArray[np.float64], sigma_m: float, sigma_rad: float) -> NDArray[np.float64]:
         dv, dw = self.vec(sigma_m, sigma_rad)
         return _perturb(T, dv, dw)
@@ -421,10 +429,20 @@ def demonstrate(
     band = cfg.tremor_band_hz
     trem_needle = _band_noise(rng, n, cfg.rate_hz, band, 6)
     trem_free = {k: _band_noise(rng, n, cfg.rate_hz, band, 6) for k in (DRIVER_A, DRIVER_B)}
-    braced = np.ones(n)
+    # Bracing: the needle's hand while the needle is in the mandrel and while the other hand takes it; a free
+    # hand during its final approach to the grasp.
+    brace = 1.0 - cfg.braced_factor
+    env_needle = np.ones(n)
+    env_free = {DRIVER_A: np.ones(n), DRIVER_B: np.ones(n)}
     for i in range(n_cycles):
-        braced -= (1.0 - cfg.braced_factor) * _ramp(times, steps[i, 1], steps[i, 3] + dur[i]["pull"], 0.3)
-    env_needle = np.clip(braced, cfg.braced_factor, 1.0)
+        a, b, c, d_, e, f, g, _ = steps[i]
+        du = dur[i]
+        t_bf = b + du["insert"] + du["b_pause"]
+        t_af = e + du["carry"] + 0.15 * du["a_final"]
+        env_needle -= brace * (_ramp(times, b, d_ + du["pull"], 0.3) + _ramp(times, t_af, g, 0.3))
+        env_free[DRIVER_B] -= brace * _ramp(times, t_bf, c, 0.3)
+        env_free[DRIVER_A] -= brace * _ramp(times, t_af, f, 0.3)
+    env_needle = np.clip(env_needle, cfg.braced_factor, 1.0)
 
     W_stitch = np.stack([M[i] @ design.T_mandrel_stitch(int(k)) for i, k in enumerate(pairs_arr)])
     R_ws = W_stitch[:, :3, :3]
@@ -453,7 +471,7 @@ def demonstrate(
         )
 
     def actual_free(tool: str, idx: NDArray[np.int64], env: NDArray[np.float64]) -> NDArray[np.float64]:
-        amp = env[:, None]
+        amp = (env * env_free[tool][idx])[:, None]
         z = trem_free[tool]
         return _perturb(free[tool].T[idx], amp * cfg.tremor_m * z[idx, :3], amp * cfg.tremor_rad * z[idx, 3:])
 
@@ -483,9 +501,10 @@ def demonstrate(
         N_ins = arc @ geo.T_stitch_needle(geo.phi_start)
         N_rel = arc @ geo.T_stitch_needle(geo.phi_release)
         N_pulled = arc @ geo.T_stitch_needle(geo.phi_pulled)
+        up = R_ws[i][:, 2]  # the mandrel surface's normal at this stitch (world)
         mandrel.hold(a, g, M[i])
         # (a) A approaches.
-        needle_nom.move(a, b, N_start, N_ins, person.vec(cfg.via_m, cfg.via_rad), "early")
+        needle_nom.move(a, b, N_start, N_ins, person.vec_above(cfg.via_m, cfg.via_rad, up), "early")
         # (b) A inserts; B approaches a pre-grasp pose, then slides on near the tip.
         t_ins = b + du["insert"]
         insert_bounds[i] = b, t_ins
@@ -495,7 +514,7 @@ def demonstrate(
         B_grasp = _perturb(B_grasp, B_grasp[:3, :3] @ (cfg.grasp_error_m * rng.standard_normal(3)), np.zeros(3))
         B_pre = in_stitch(i, [0.0, 0.0, cfg.pregrasp_up_m]) @ B_grasp @ se3.make(None, [0, 0, -cfg.pregrasp_back_m])
         free[DRIVER_B].hold(a, b, B_rest)
-        free[DRIVER_B].move(b, t_ins, B_rest, B_pre, person.vec(cfg.via_m, cfg.via_rad), "early")
+        free[DRIVER_B].move(b, t_ins, B_rest, B_pre, person.vec_above(cfg.via_m, cfg.via_rad, up), "early")
         t_bf = t_ins + du["b_pause"]
         free[DRIVER_B].hold(t_ins, t_bf, B_pre)
         free[DRIVER_B].move(t_bf, c, B_pre, B_grasp, person.vec(0.1 * cfg.via_m, 0.1 * cfg.via_rad))
@@ -509,7 +528,7 @@ def demonstrate(
             W_stitch[i] @ se3.make(None, cfg.handover_offset_m) @ N_phi0, cfg.endpoint_m, cfg.endpoint_rad
         )
         t_carry = e + du["carry"]
-        needle_nom.move(e, t_carry, N_pulled, N_hand, person.vec(cfg.via_m, cfg.via_rad), "late")
+        needle_nom.move(e, t_carry, N_pulled, N_hand, person.vec_above(cfg.via_m, cfg.via_rad, up), "late")
         needle_nom.hold(t_carry, g, N_hand)
         G_a_next = person.grasp(needle)
         A_grasp = N_hand @ se3.inv(G_a_next)
@@ -520,7 +539,7 @@ def demonstrate(
             W_stitch[nxt] @ se3.make(None, cfg.start_offset_m) @ N_phi0, cfg.endpoint_m, cfg.endpoint_rad
         )
         t_ret = g + du["ret"]
-        needle_nom.move(g, t_ret, N_hand, N_start_next, person.vec(cfg.via_m, cfg.via_rad))
+        needle_nom.move(g, t_ret, N_hand, N_start_next, person.vec_above(cfg.via_m, cfg.via_rad, up))
         needle_nom.hold(t_ret, end if i < n_cycles - 1 else np.inf, N_start_next)
         mandrel.move(g, t_ret, M[i], M[nxt])
         mandrel.hold(t_ret, end if i < n_cycles - 1 else np.inf, M[nxt])
@@ -557,7 +576,7 @@ def demonstrate(
         A_back = in_stitch(i, [0.0, 0.0, 0.010]) @ A_rel @ se3.make(None, [0, 0, -cfg.pregrasp_back_m])
         t_wd = d_ + du["withdraw"]
         free[DRIVER_A].move(d_, t_wd, A_rel, A_back, person.vec(0.2 * cfg.via_m, 0.2 * cfg.via_rad))
-        free[DRIVER_A].move(t_wd, t_carry, A_back, A_pre, person.vec(cfg.via_m, cfg.via_rad), "early")
+        free[DRIVER_A].move(t_wd, t_carry, A_back, A_pre, person.vec_above(cfg.via_m, cfg.via_rad, up), "early")
         t_af = t_carry + 0.15 * du["a_final"]
         free[DRIVER_A].hold(t_carry, t_af, A_pre)
         free[DRIVER_A].move(t_af, f, A_pre, A_grasp, person.vec(0.1 * cfg.via_m, 0.1 * cfg.via_rad))
@@ -581,7 +600,7 @@ def demonstrate(
         events.append(ToolEvent(float(times[jg]), DRIVER_B, "open"))
         B_open = T_N[jg - 1] @ se3.inv(G_b[i])
         t_br = g + 0.8 * du["ret"]
-        free[DRIVER_B].move(g, t_br, B_open, B_rest_next, person.vec(cfg.via_m, cfg.via_rad), "late")
+        free[DRIVER_B].move(g, t_br, B_open, B_rest_next, person.vec_above(cfg.via_m, cfg.via_rad, up), "late")
         free[DRIVER_B].hold(t_br, np.inf, B_rest_next)
         G_a_cur = G_a_re[i]
         t_stop = end if i < n_cycles - 1 else np.inf
