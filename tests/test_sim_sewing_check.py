@@ -221,3 +221,51 @@ def test_bad_inputs():
         check_stitch(**{**kw, "T_world_needle": kw["T_world_needle"][:-1]})
     with pytest.raises(InvalidInputError, match="tool_poses"):
         check_stitch(**{**kw, "tool_poses": None})
+
+
+# ---------------------------------------------------------------------------------------------------------
+# The solved stitch geometry (visuoteach.sim.stitch), judged by the same wall distance.
+
+
+def _arc_in_mandrel(geo, phi, theta):
+    return se3.transform_points(T_MS @ geo.T_stitch_needle(phi), NEEDLE.points(theta=np.atleast_1d(theta)))
+
+
+def test_solved_geometry_passes_both_slots_at_its_milestones():
+    entry, exit_ = (DESIGN.slot(k) for k in DESIGN.pairs[PAIR])
+    R = DESIGN.outer_radius_m
+    tip = NEEDLE.arc_rad
+    p_in = _arc_in_mandrel(GEO, GEO.phi_entry, tip)[0]
+    p_out = _arc_in_mandrel(GEO, GEO.phi_exit, tip)[0]
+    assert np.hypot(*p_in[:2]) == pytest.approx(R, abs=1e-9) and np.hypot(*p_out[:2]) == pytest.approx(R, abs=1e-9)
+    assert entry.contains(se3.transform_points(se3.inv(entry.T_mandrel_slot), p_in)[None], NEEDLE.wire_radius_m)[0]
+    assert exit_.contains(se3.transform_points(se3.inv(exit_.T_mandrel_slot), p_out)[None], NEEDLE.wire_radius_m)[0]
+    # Before the insertion the tip is still out; after the pull the tail is out.
+    assert np.hypot(*_arc_in_mandrel(GEO, GEO.phi_start, tip)[0, :2]) > R
+    assert np.hypot(*_arc_in_mandrel(GEO, GEO.phi_pulled, 0.0)[0, :2]) > R
+    # At the handover both nominal grasp points are clear of the surface by more than a millimetre.
+    grasps = _arc_in_mandrel(GEO, GEO.phi_release, [NEEDLE.grasp_angle_rad, np.pi - NEEDLE.grasp_angle_rad])
+    assert np.all(wall_distance(DESIGN, grasps, reach_m=0.01) > 1e-3)
+
+
+def test_solved_height_maximises_the_clearance():
+    circle = NEEDLE.points(2000, theta=np.linspace(0, 2 * np.pi, 2000))
+
+    def clearance(dh):
+        T = GEO.T_stitch_needle(0.0)
+        T[2, 3] += dh
+        return wall_distance(DESIGN, se3.transform_points(T_MS @ T, circle)).min() - NEEDLE.wire_radius_m
+
+    c0 = clearance(0.0)
+    assert c0 == pytest.approx(GEO.clearance_m, abs=2e-6) and c0 > 0.1e-3
+    assert clearance(-5e-5) < c0 and clearance(5e-5) < c0
+    # The tilt (how steeply the drivers' shafts rise) costs clearance.
+    tilts = np.radians([0.0, 20.0, 40.0])
+    c = [solve_stitch_geometry(DESIGN, NEEDLE, t).clearance_m for t in tilts]
+    assert c[0] > c[1] > c[2] > 0
+
+
+def test_a_needle_too_small_for_the_slots_is_refused():
+    # 2 mm across cannot reach from one slot to the other (their near edges are 3 mm apart).
+    with pytest.raises(InvalidInputError, match=r"cannot pass|misses"):
+        solve_stitch_geometry(DESIGN, NeedleSpec(radius_m=0.001))

@@ -201,6 +201,16 @@ def solve_stitch_geometry(
     phi_exit = float(brentq(tip_rho, grid[up[0]], grid[up[0] + 1], xtol=1e-12))
     if phi_exit < phi_entry:
         phi_exit += 2 * np.pi
+    for phi, slot_id, name in (
+        (phi_entry, design.pairs[pair_index][0], "entry"),
+        (phi_exit, design.pairs[pair_index][1], "exit"),
+    ):
+        slot = design.slot(slot_id)
+        p = se3.transform_points(
+            se3.inv(slot.T_mandrel_slot) @ T_ms, _circle(centre, R_n, r, np.array([phi + np.pi]))[0]
+        )
+        if not slot.contains(p[None], w)[0]:
+            raise InvalidInputError(f"stitch geometry: the best needle placement misses the {name} slot")
     lead = _LEAD_M / r
     return StitchGeometry(
         needle=needle,
