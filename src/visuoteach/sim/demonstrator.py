@@ -196,21 +196,28 @@ class SimulatedDemonstration:
 
         Returns a dict of arrays of shape (k, 4, 4) for ``k`` query times (held at the ends).
         """
-        q = np.atleast_1d(np.asarray(t, dtype=float))
-        i = np.clip(np.searchsorted(self.times, q) - 1, 0, len(self.times) - 2)
+        q = np.clip(np.atleast_1d(np.asarray(t, dtype=float)), self.times[0], self.times[-1])
+        i = np.clip(np.searchsorted(self.times, q, side="right") - 1, 0, len(self.times) - 2)
+        s = (q - self.times[i]) / (self.times[i + 1] - self.times[i])
         out = {}
         for name, T in self.bodies().items():
-            out[name] = np.stack(
-                [se3.resample(self.times[j : j + 2], T[j : j + 2], [tq])[0] for j, tq in zip(i, q, strict=True)]
-            )
+            # Slerp + lerp between the two neighbouring samples, for all queries at once.
+            R0, R1 = T[i, :3, :3], T[i + 1, :3, :3]
+            dR = Rotation.from_matrix(np.swapaxes(R0, 1, 2) @ R1).as_rotvec()
+            R = R0 @ Rotation.from_rotvec(s[:, None] * dR).as_matrix()
+            out[name] = se3.make(R, (1 - s)[:, None] * T[i, :3, 3] + s[:, None] * T[i + 1, :3, 3])
         return out
 
     def cycle_window(self, i: int) -> tuple[float, float]:
         """Start and end time of cycle ``i`` (s)."""
         return float(self.primitive_bounds[i, 0]), float(self.primitive_bounds[i, 5])
 
-    def check(self, needle: NeedleSpec, **kwargs) -> tuple[StitchResult, ...]:
-        """The sewing check of every cycle's stitch (:func:`visuoteach.sim.sewing_check.check_stitches`)."""
+    def check(self, needle: NeedleSpec | None = None, **kwargs) -> tuple[StitchResult, ...]:
+        """The sewing check of every cycle's stitch (:func:`visuoteach.sim.sewing_check.check_stitches`).
+
+        ``needle`` defaults to the one demonstrated with; ``kwargs`` go on (``tolerances``).
+        """
+        needle = self.geometry.needle if needle is None else needle
         windows = [self.cycle_window(i) for i in range(self.n_cycles)]
         # The last cycle's window must include its final sample.
         windows[-1] = (windows[-1][0], np.inf)
