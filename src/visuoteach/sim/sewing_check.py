@@ -230,7 +230,7 @@ def wall_distance(
         d = _tube_sdf(rho, z, R, Ri, half_L)
         # The nearest slot in angle among those whose axial range (grown by reach) holds the point.
         dz = np.abs(z[:, None] - z_s[None, :]) - hl_s[None, :]
-        dang = np.abs(np.angle(np.exp(1j * (ang[:, None] - ang_s[None, :]))))
+        dang = np.abs((ang[:, None] - ang_s[None, :] + np.pi) % (2 * np.pi) - np.pi)
         dang = np.where(dz <= reach_m, dang, np.inf)
         j = np.argmin(dang, axis=1)
         rows = np.arange(len(q))
@@ -290,6 +290,12 @@ def _decimate(points: NDArray[np.float64], step_m: float) -> NDArray[np.int64]:
     # Where one step alone moves more than step_m, keep both ends of it.
     big = np.flatnonzero(move > step_m)
     return np.union1d(idx, np.concatenate([big, big + 1])).astype(np.int64)
+
+
+def _pose_at(times: NDArray[np.float64], T: NDArray[np.float64], t: float) -> NDArray[np.float64]:
+    """The pose at time t, interpolated between its two neighbouring samples (held beyond the ends)."""
+    j = int(np.clip(np.searchsorted(times, t, side="right") - 1, 0, len(times) - 2))
+    return se3.resample(times[j : j + 2], T[j : j + 2], [t])[0]
 
 
 def _handover_check(
@@ -471,9 +477,9 @@ def check_stitch(
                 continue
             if ev.tool not in tool_poses:
                 raise InvalidInputError(f"check_stitch: no poses for tool {ev.tool!r} closing at t={t_ev:.3f} s")
-            T_tool = se3.resample(times, np.asarray(tool_poses[ev.tool]), [t_ev])[0]
-            T_needle = se3.resample(times, T_wn, [t_ev])[0]
-            T_mand = se3.resample(times, T_wm, [t_ev])[0]
+            T_tool = _pose_at(times, np.asarray(tool_poses[ev.tool]), t_ev)
+            T_needle = _pose_at(times, T_wn, t_ev)
+            T_mand = _pose_at(times, T_wm, t_ev)
             off, why = _handover_check(t_ev, ev.tool, T_tool, T_needle, T_mand, design, needle, tol)
             offsets.append(off)
             if why is not None:
