@@ -463,7 +463,8 @@ def demonstrate(
     needle_nom = _Track(times)
     mandrel = _Track(times)
     free = {DRIVER_A: _Track(times), DRIVER_B: _Track(times)}
-    # Which tool the needle's motion is programmed for, and the coupling phases, by time interval.
+    # Nominal tracks first (the needle as the person means to move it, the free hands, the mandrel); then,
+    # phase by phase, the actual poses: tremor added, the holder following the needle, grasps recorded.
     G_a = np.zeros((n_cycles, 4, 4))
     G_a_re = np.zeros((n_cycles, 4, 4))
     G_b = np.zeros((n_cycles, 4, 4))
@@ -481,10 +482,6 @@ def demonstrate(
         amp = (env * env_free[tool][idx])[:, None]
         z = trem_free[tool]
         return _perturb(free[tool].T[idx], amp * cfg.tremor_m * z[idx, :3], amp * cfg.tremor_rad * z[idx, 3:])
-
-    def at(track_T: NDArray[np.float64], tq: float) -> NDArray[np.float64]:
-        j = min(int(np.searchsorted(times, tq)), n - 1)
-        return track_T[j]
 
     G_a_cur = person.grasp(needle)
     N_start = person.noisy(W_stitch[0] @ se3.make(None, cfg.start_offset_m) @ N_phi0, cfg.endpoint_m, cfg.endpoint_rad)
