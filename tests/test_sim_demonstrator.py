@@ -99,6 +99,19 @@ def test_motion_is_smooth_and_continuous(demo):
         )
 
 
+def test_drivers_shafts_stay_off_the_mandrel(demo):
+    # The shaft runs back from the jaws along -z of the tool frame; the tilted needle plane lifts it.
+    behind = np.linspace(0.0, 0.15, 151)
+    for tool, T in demo.tool_poses.items():
+        T_m = se3.inv(demo.T_world_mandrel) @ T
+        axis = T_m[:, None, :3, 3] - behind[None, :, None] * T_m[:, None, :3, 2]
+        gap = np.hypot(axis[..., 0], axis[..., 1]) - DESIGN.outer_radius_m
+        gap = np.where(np.abs(axis[..., 2]) < DESIGN.length_m / 2, gap, np.inf)
+        assert gap[:, behind < 0.005].min() > 0.5e-3, tool  # jaws: clear of the surface
+        assert gap[:, behind >= 0.005].min() > 2e-3, tool
+        assert gap[:, behind >= 0.02].min() > 6e-3, tool
+
+
 def _stitch_frame_tip(demo, i, t):
     """The needle tip in cycle i's stitch frame at times t, shape (len(t), 3)."""
     P = demo.poses_at(t)
@@ -181,3 +194,7 @@ def test_bad_inputs():
         demonstrate(DESIGN, NEEDLE, 2, np.eye(4)[None].repeat(3, 0))
     with pytest.raises(InvalidInputError, match="rate_hz"):
         DemonstratorConfig(rate_hz=30.0)
+    with pytest.raises(InvalidInputError, match="insert_s"):
+        DemonstratorConfig(insert_s=0.0)
+    with pytest.raises(InvalidInputError, match="via_m"):
+        DemonstratorConfig(via_m=-0.001)

@@ -123,9 +123,18 @@ class DemonstratorConfig:
     def __post_init__(self) -> None:
         if self.rate_hz < 4 * self.tremor_band_hz[1]:
             raise InvalidInputError(f"demonstrator: rate_hz {self.rate_hz} too low for the tremor band")
-        for name in ("approach_s", "insert_s", "b_final_s", "hold_s", "pull_s", "withdraw_s", "carry_s"):
-            if getattr(self, name) <= 0:
-                raise InvalidInputError(f"demonstrator: {name} must be positive")
+        for name, value in vars(self).items():
+            if name.endswith("_s") and not value > 0:
+                raise InvalidInputError(f"demonstrator: {name} must be positive, got {value}")
+            if isinstance(value, float) and name not in ("tilt_rad",) and not value >= 0:
+                raise InvalidInputError(f"demonstrator: {name} must be non-negative, got {value}")
+        if not 0.0 <= self.braced_factor <= 1.0:
+            raise InvalidInputError(f"demonstrator: braced_factor must be in [0, 1], got {self.braced_factor}")
+        lo, hi = self.tremor_band_hz
+        if not 0 < lo < hi:
+            raise InvalidInputError(
+                f"demonstrator: tremor_band_hz must be (low, high) with 0 < low < high, got {lo, hi}"
+            )
 
 
 @dataclass(frozen=True)
