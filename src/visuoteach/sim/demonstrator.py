@@ -33,13 +33,16 @@ primitive 1 share their tool states, so the boundary between cycles is in the gr
 The person
 ----------
 - Free motions (approaches, carries, retreats) are minimum-jerk between end poses that vary per cycle
-  (``endpoint_m``, ``endpoint_rad``), with a smooth deviation that peaks mid-move (``via_m``, ``via_rad``;
-  bump ``16 tau^2 (1 - tau)^2``, zero with zero velocity at both ends): large variability while approaching.
+  (``endpoint_m``, ``endpoint_rad``), with a smooth deviation (``via_m``, ``via_rad``) that is zero with
+  zero velocity at both ends and peaks early in moves that arrive at the mandrel, late in moves that leave
+  it, mid-move otherwise: large variability while approaching that settles before the needle arrives.
+  Near the mandrel the deviation bows away from its surface, never into it (reaching paths arc over).
 - Piercing (insert and pull-through) follows the needle's circle with a per-cycle error of the needle's
   placement (``precise_m``, ``precise_rad``) and a tiny mid-move deviation: small variability in contact.
 - Physiological tremor: band-limited (8-12 Hz) noise, ``tremor_m`` RMS per axis, on the hand holding the
-  needle (applied about the needle's centre) and on a free hand; the hand is braced while the needle is in
-  the mandrel (``braced_factor``). A free hand's tremor ramps in after it lets go, so poses stay continuous.
+  needle (applied about the needle's centre) and on a free hand; the hands are braced (``braced_factor``)
+  while the needle is in the mandrel and while one hand closes on the needle the other holds. A free
+  hand's tremor ramps in after it lets go, so poses stay continuous.
 - Timing: every segment's duration is scaled by a log-normal factor (``timing_sigma``).
 - Grasps: A holds the needle at an arc angle and tilt about the wire that differ per cycle
   (``grasp_angle_sigma_rad``, ``grasp_tilt_sigma_rad``); the grasp actually recorded is the relative pose
@@ -91,8 +94,8 @@ class DemonstratorConfig:
     via_rad: float = float(np.radians(6.0))
     endpoint_m: float = 0.004
     endpoint_rad: float = float(np.radians(4.0))
-    precise_m: float = 0.00002
-    precise_rad: float = float(np.radians(0.2))
+    precise_m: float = 0.00001
+    precise_rad: float = float(np.radians(0.1))
     tremor_m: float = 0.00015
     tremor_rad: float = float(np.radians(0.05))
     tremor_band_hz: tuple[float, float] = (8.0, 12.0)
@@ -120,9 +123,18 @@ class DemonstratorConfig:
     def __post_init__(self) -> None:
         if self.rate_hz < 4 * self.tremor_band_hz[1]:
             raise InvalidInputError(f"demonstrator: rate_hz {self.rate_hz} too low for the tremor band")
-        for name in ("approach_s", "insert_s", "b_final_s", "hold_s", "pull_s", "withdraw_s", "carry_s"):
-            if getattr(self, name) <= 0:
-                raise InvalidInputError(f"demonstrator: {name} must be positive")
+        for name, value in vars(self).items():
+            if name.endswith("_s") and not value > 0:
+                raise InvalidInputError(f"demonstrator: {name} must be positive, got {value}")
+            if isinstance(value, float) and name not in ("tilt_rad",) and not value >= 0:
+                raise InvalidInputError(f"demonstrator: {name} must be non-negative, got {value}")
+        if not 0.0 <= self.braced_factor <= 1.0:
+            raise InvalidInputError(f"demonstrator: braced_factor must be in [0, 1], got {self.braced_factor}")
+        lo, hi = self.tremor_band_hz
+        if not 0 < lo < hi:
+            raise InvalidInputError(
+                f"demonstrator: tremor_band_hz must be (low, high) with 0 < low < high, got {lo, hi}"
+            )
 
 
 @dataclass(frozen=True)
@@ -193,21 +205,28 @@ class SimulatedDemonstration:
 
         Returns a dict of arrays of shape (k, 4, 4) for ``k`` query times (held at the ends).
         """
-        q = np.atleast_1d(np.asarray(t, dtype=float))
-        i = np.clip(np.searchsorted(self.times, q) - 1, 0, len(self.times) - 2)
+        q = np.clip(np.atleast_1d(np.asarray(t, dtype=float)), self.times[0], self.times[-1])
+        i = np.clip(np.searchsorted(self.times, q, side="right") - 1, 0, len(self.times) - 2)
+        s = (q - self.times[i]) / (self.times[i + 1] - self.times[i])
         out = {}
         for name, T in self.bodies().items():
-            out[name] = np.stack(
-                [se3.resample(self.times[j : j + 2], T[j : j + 2], [tq])[0] for j, tq in zip(i, q, strict=True)]
-            )
+            # Slerp + lerp between the two neighbouring samples, for all queries at once.
+            R0, R1 = T[i, :3, :3], T[i + 1, :3, :3]
+            dR = Rotation.from_matrix(np.swapaxes(R0, 1, 2) @ R1).as_rotvec()
+            R = R0 @ Rotation.from_rotvec(s[:, None] * dR).as_matrix()
+            out[name] = se3.make(R, (1 - s)[:, None] * T[i, :3, 3] + s[:, None] * T[i + 1, :3, 3])
         return out
 
     def cycle_window(self, i: int) -> tuple[float, float]:
         """Start and end time of cycle ``i`` (s)."""
         return float(self.primitive_bounds[i, 0]), float(self.primitive_bounds[i, 5])
 
-    def check(self, needle: NeedleSpec, **kwargs) -> tuple[StitchResult, ...]:
-        """The sewing check of every cycle's stitch (:func:`visuoteach.sim.sewing_check.check_stitches`)."""
+    def check(self, needle: NeedleSpec | None = None, **kwargs) -> tuple[StitchResult, ...]:
+        """The sewing check of every cycle's stitch (:func:`visuoteach.sim.sewing_check.check_stitches`).
+
+        ``needle`` defaults to the one demonstrated with; ``kwargs`` go on (``tolerances``).
+        """
+        needle = self.geometry.needle if needle is None else needle
         windows = [self.cycle_window(i) for i in range(self.n_cycles)]
         # The last cycle's window must include its final sample.
         windows[-1] = (windows[-1][0], np.inf)
@@ -245,8 +264,18 @@ def _minjerk(tau: NDArray[np.float64]) -> NDArray[np.float64]:
     return tau**3 * (10.0 - 15.0 * tau + 6.0 * tau**2)
 
 
-def _bump(tau: NDArray[np.float64]) -> NDArray[np.float64]:
+def _bump(tau: NDArray[np.float64], shape: str = "mid") -> NDArray[np.float64]:
+    """A deviation profile, 0 with zero slope at both ends, peak 1: mid-move, early or late.
+
+    ``"early"`` (``tau^2 (1 - tau)^4``, peak at 1/3) is for moves that end at the mandrel: the hand settles
+    before it arrives, its deviation 1 % of the peak with 10 % of the time left; ``"late"`` mirrors it for
+    moves that leave the mandrel.
+    """
     tau = np.clip(tau, 0.0, 1.0)
+    if shape == "late":
+        tau = 1.0 - tau
+    if shape in ("early", "late"):
+        return 729.0 / 16.0 * tau**2 * (1.0 - tau) ** 4
     return 16.0 * tau**2 * (1.0 - tau) ** 2
 
 
@@ -270,6 +299,12 @@ class _Person:
 
     def vec(self, sigma_m: float, sigma_rad: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         return sigma_m * self.rng.standard_normal(3), sigma_rad * self.rng.standard_normal(3)
+
+    def vec_above(self, sigma_m: float, sigma_rad: float, normal: NDArray[np.float64]):
+        """A deviation whose component along ``normal`` (the mandrel surface's) points away from it."""
+        dv, dw = self.vec(sigma_m, sigma_rad)
+        dn = dv @ normal
+        return dv + (abs(dn) - dn) * normal, dw
 
     def noisy(self, T: NDArray[np.float64], sigma_m: float, sigma_rad: float) -> NDArray[np.float64]:
         dv, dw = self.vec(sigma_m, sigma_rad)
@@ -295,14 +330,14 @@ class _Track:
     def hold(self, t0: float, t1: float, T: NDArray[np.float64]) -> None:
         self.T[self.idx(t0, t1)] = T
 
-    def move(self, t0, t1, T0, T1, dev=None) -> None:
+    def move(self, t0, t1, T0, T1, dev=None, shape: str = "mid") -> None:
         i = self.idx(t0, t1)
         tau = (self.times[i] - t0) / (t1 - t0)
         T = se3.interpolate(T0, T1, _minjerk(tau))
         if dev is None:
             self.T[i] = T
             return
-        b = _bump(tau)[:, None]
+        b = _bump(tau, shape)[:, None]
         self.T[i] = _perturb(T, b * dev[0], b * dev[1])
 
     def arc(self, t0, t1, T_world_stitch, geo: StitchGeometry, phi0: float, phi1: float, dev) -> None:
@@ -401,18 +436,29 @@ def demonstrate(
         end = g + d["ret"] + cfg.dwell_s
         steps[i] = [a, b, c, dd, e, f, g, end]
         t = end
-    dt = 1.0 / cfg.rate_hz
-    times = np.arange(int(np.floor(t / dt)) + 1) * dt
+    # Boundaries on the sample grid, so events fall on samples and every phase starts exactly at its event.
+    steps = np.round(steps * cfg.rate_hz) / cfg.rate_hz
+    times = np.arange(int(np.round(steps[-1, -1] * cfg.rate_hz)) + 1) / cfg.rate_hz
     n = len(times)
 
     # Tremor: one band-limited source for the hand holding the needle, one per free hand.
     band = cfg.tremor_band_hz
     trem_needle = _band_noise(rng, n, cfg.rate_hz, band, 6)
     trem_free = {k: _band_noise(rng, n, cfg.rate_hz, band, 6) for k in (DRIVER_A, DRIVER_B)}
-    braced = np.ones(n)
+    # Bracing: the needle's hand while the needle is in the mandrel and while the other hand takes it; a free
+    # hand during its final approach to the grasp.
+    brace = 1.0 - cfg.braced_factor
+    env_needle = np.ones(n)
+    env_free = {DRIVER_A: np.ones(n), DRIVER_B: np.ones(n)}
     for i in range(n_cycles):
-        braced -= (1.0 - cfg.braced_factor) * _ramp(times, steps[i, 1], steps[i, 3] + dur[i]["pull"], 0.3)
-    env_needle = np.clip(braced, cfg.braced_factor, 1.0)
+        a, b, c, d_, e, f, g, _ = steps[i]
+        du = dur[i]
+        t_bf = b + du["insert"] + du["b_pause"]
+        t_af = e + du["carry"] + 0.15 * du["a_final"]
+        env_needle -= brace * (_ramp(times, b, d_ + du["pull"], 0.3) + _ramp(times, t_af, g, 0.3))
+        env_free[DRIVER_B] -= brace * _ramp(times, t_bf, c, 0.3)
+        env_free[DRIVER_A] -= brace * _ramp(times, t_af, f, 0.3)
+    env_needle = np.clip(env_needle, cfg.braced_factor, 1.0)
 
     W_stitch = np.stack([M[i] @ design.T_mandrel_stitch(int(k)) for i, k in enumerate(pairs_arr)])
     R_ws = W_stitch[:, :3, :3]
@@ -426,7 +472,8 @@ def demonstrate(
     needle_nom = _Track(times)
     mandrel = _Track(times)
     free = {DRIVER_A: _Track(times), DRIVER_B: _Track(times)}
-    # Which tool the needle's motion is programmed for, and the coupling phases, by time interval.
+    # Nominal tracks first (the needle as the person means to move it, the free hands, the mandrel); then,
+    # phase by phase, the actual poses: tremor added, the holder following the needle, grasps recorded.
     G_a = np.zeros((n_cycles, 4, 4))
     G_a_re = np.zeros((n_cycles, 4, 4))
     G_b = np.zeros((n_cycles, 4, 4))
@@ -441,13 +488,9 @@ def demonstrate(
         )
 
     def actual_free(tool: str, idx: NDArray[np.int64], env: NDArray[np.float64]) -> NDArray[np.float64]:
-        amp = env[:, None]
+        amp = (env * env_free[tool][idx])[:, None]
         z = trem_free[tool]
         return _perturb(free[tool].T[idx], amp * cfg.tremor_m * z[idx, :3], amp * cfg.tremor_rad * z[idx, 3:])
-
-    def at(track_T: NDArray[np.float64], tq: float) -> NDArray[np.float64]:
-        j = min(int(np.searchsorted(times, tq)), n - 1)
-        return track_T[j]
 
     G_a_cur = person.grasp(needle)
     N_start = person.noisy(W_stitch[0] @ se3.make(None, cfg.start_offset_m) @ N_phi0, cfg.endpoint_m, cfg.endpoint_rad)
@@ -471,9 +514,10 @@ def demonstrate(
         N_ins = arc @ geo.T_stitch_needle(geo.phi_start)
         N_rel = arc @ geo.T_stitch_needle(geo.phi_release)
         N_pulled = arc @ geo.T_stitch_needle(geo.phi_pulled)
+        up = R_ws[i][:, 2]  # the mandrel surface's normal at this stitch (world)
         mandrel.hold(a, g, M[i])
         # (a) A approaches.
-        needle_nom.move(a, b, N_start, N_ins, person.vec(cfg.via_m, cfg.via_rad))
+        needle_nom.move(a, b, N_start, N_ins, person.vec_above(cfg.via_m, cfg.via_rad, up), "early")
         # (b) A inserts; B approaches a pre-grasp pose, then slides on near the tip.
         t_ins = b + du["insert"]
         insert_bounds[i] = b, t_ins
@@ -483,7 +527,7 @@ def demonstrate(
         B_grasp = _perturb(B_grasp, B_grasp[:3, :3] @ (cfg.grasp_error_m * rng.standard_normal(3)), np.zeros(3))
         B_pre = in_stitch(i, [0.0, 0.0, cfg.pregrasp_up_m]) @ B_grasp @ se3.make(None, [0, 0, -cfg.pregrasp_back_m])
         free[DRIVER_B].hold(a, b, B_rest)
-        free[DRIVER_B].move(b, t_ins, B_rest, B_pre, person.vec(cfg.via_m, cfg.via_rad))
+        free[DRIVER_B].move(b, t_ins, B_rest, B_pre, person.vec_above(cfg.via_m, cfg.via_rad, up), "early")
         t_bf = t_ins + du["b_pause"]
         free[DRIVER_B].hold(t_ins, t_bf, B_pre)
         free[DRIVER_B].move(t_bf, c, B_pre, B_grasp, person.vec(0.1 * cfg.via_m, 0.1 * cfg.via_rad))
@@ -497,7 +541,7 @@ def demonstrate(
             W_stitch[i] @ se3.make(None, cfg.handover_offset_m) @ N_phi0, cfg.endpoint_m, cfg.endpoint_rad
         )
         t_carry = e + du["carry"]
-        needle_nom.move(e, t_carry, N_pulled, N_hand, person.vec(cfg.via_m, cfg.via_rad))
+        needle_nom.move(e, t_carry, N_pulled, N_hand, person.vec_above(cfg.via_m, cfg.via_rad, up), "late")
         needle_nom.hold(t_carry, g, N_hand)
         G_a_next = person.grasp(needle)
         A_grasp = N_hand @ se3.inv(G_a_next)
@@ -508,7 +552,7 @@ def demonstrate(
             W_stitch[nxt] @ se3.make(None, cfg.start_offset_m) @ N_phi0, cfg.endpoint_m, cfg.endpoint_rad
         )
         t_ret = g + du["ret"]
-        needle_nom.move(g, t_ret, N_hand, N_start_next, person.vec(cfg.via_m, cfg.via_rad))
+        needle_nom.move(g, t_ret, N_hand, N_start_next, person.vec_above(cfg.via_m, cfg.via_rad, up))
         needle_nom.hold(t_ret, end if i < n_cycles - 1 else np.inf, N_start_next)
         mandrel.move(g, t_ret, M[i], M[nxt])
         mandrel.hold(t_ret, end if i < n_cycles - 1 else np.inf, M[nxt])
@@ -545,7 +589,7 @@ def demonstrate(
         A_back = in_stitch(i, [0.0, 0.0, 0.010]) @ A_rel @ se3.make(None, [0, 0, -cfg.pregrasp_back_m])
         t_wd = d_ + du["withdraw"]
         free[DRIVER_A].move(d_, t_wd, A_rel, A_back, person.vec(0.2 * cfg.via_m, 0.2 * cfg.via_rad))
-        free[DRIVER_A].move(t_wd, t_carry, A_back, A_pre, person.vec(cfg.via_m, cfg.via_rad))
+        free[DRIVER_A].move(t_wd, t_carry, A_back, A_pre, person.vec_above(cfg.via_m, cfg.via_rad, up), "early")
         t_af = t_carry + 0.15 * du["a_final"]
         free[DRIVER_A].hold(t_carry, t_af, A_pre)
         free[DRIVER_A].move(t_af, f, A_pre, A_grasp, person.vec(0.1 * cfg.via_m, 0.1 * cfg.via_rad))
@@ -569,7 +613,7 @@ def demonstrate(
         events.append(ToolEvent(float(times[jg]), DRIVER_B, "open"))
         B_open = T_N[jg - 1] @ se3.inv(G_b[i])
         t_br = g + 0.8 * du["ret"]
-        free[DRIVER_B].move(g, t_br, B_open, B_rest_next, person.vec(cfg.via_m, cfg.via_rad))
+        free[DRIVER_B].move(g, t_br, B_open, B_rest_next, person.vec_above(cfg.via_m, cfg.via_rad, up), "late")
         free[DRIVER_B].hold(t_br, np.inf, B_rest_next)
         G_a_cur = G_a_re[i]
         t_stop = end if i < n_cycles - 1 else np.inf
