@@ -52,6 +52,7 @@ def forward_backward(
     *,
     win_size: int = 15,
     max_level: int = 2,
+    search_px: float = 40.0,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Points tracked from ``prev`` to ``cur`` and their forward-backward errors.
 
@@ -62,6 +63,9 @@ def forward_backward(
         Pixels in ``prev``.
     win_size, max_level : int
         Lucas-Kanade window side (pixels) and pyramid levels.
+    search_px : float
+        Largest motion looked for (pixels): the images are cropped to the points' box grown by it
+        (and by the pyramid's reach).
 
     Returns
     -------
@@ -70,7 +74,14 @@ def forward_backward(
     fb_error_px : ndarray, shape (n,)
         Forward-backward error (pixels); ``inf`` where the flow failed either way.
     """
-    p0 = np.ascontiguousarray(points, dtype=np.float32).reshape(-1, 1, 2)
+    # Only a crop around the points is needed: the pyramids of two whole images cost more than the flow.
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    h, w = prev.shape[:2]
+    reach = (win_size + 2) * 2**max_level + int(search_px)
+    x0, y0 = np.maximum(np.floor(pts.min(0)).astype(int) - reach, 0)
+    x1, y1 = np.minimum(np.ceil(pts.max(0)).astype(int) + reach + 1, [w, h])
+    prev, cur = prev[y0:y1, x0:x1], cur[y0:y1, x0:x1]
+    p0 = np.ascontiguousarray(pts - [x0, y0], dtype=np.float32).reshape(-1, 1, 2)
     lk = dict(
         winSize=(win_size, win_size),
         maxLevel=max_level,
@@ -81,7 +92,7 @@ def forward_backward(
     err = np.linalg.norm((p0b - p0).reshape(-1, 2), axis=1).astype(float)
     ok = (st1.ravel() == 1) & (st2.ravel() == 1) & np.isfinite(err)
     err[~ok] = np.inf
-    return p1.reshape(-1, 2).astype(float), err
+    return p1.reshape(-1, 2).astype(float) + np.array([x0, y0]), err
 
 
 class CornerTracker:

@@ -200,7 +200,7 @@ def refine_pose(
             lam *= 10
         if not step_ok:
             break
-        converged = cost - c_new < 1e-10 * max(cost, 1e-12) or np.max(np.abs(d)) < 1e-9
+        converged = cost - c_new < 1e-6 * max(cost, 1e-12) or np.max(np.abs(d)) < 1e-8
         T, cost = T_new, c_new
         lam = max(lam / 10, 1e-7)
         r, J = prob.residuals(T, jacobian=True)
@@ -265,7 +265,8 @@ def candidate_poses(
             if np.count_nonzero(sel) != 4:
                 continue
             c = obs.pixels[v][sel]
-            area = abs(float(np.cross(c[2] - c[0], c[3] - c[1]))) / 2
+            a, b = c[2] - c[0], c[3] - c[1]
+            area = abs(float(a[0] * b[1] - a[1] * b[0])) / 2
             if area > best_area:
                 best, best_area = m, area
         if best is None:

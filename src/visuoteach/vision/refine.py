@@ -118,23 +118,25 @@ class EccRefiner:
             result is not a plausible marker (moved far, folded).
         """
         c0 = np.asarray(corners, float).reshape(4, 2)
-        side = float(np.mean(np.linalg.norm(c0 - np.roll(c0, -1, axis=0), axis=1)))
-        if not np.isfinite(side) or side < 6:
+        d = c0[[1, 2, 3, 0]] - c0
+        side = float(np.sqrt((d * d).sum(1)).mean())
+        if not side >= 6:  # also NaN
             return None
         img_ppc = side / self.cells
-        ppc = int(np.clip(np.ceil(img_ppc), 3, 8))
+        ppc = min(max(int(np.ceil(img_ppc)), 3), 8)
         scale = ppc / img_ppc  # template pixels per image pixel
         sigma = float(np.hypot(self.blur_sigma_px, np.sqrt(1.0 / 12.0)) * scale)
         tpl, tc = marker_template(self.dictionary, int(marker_id), ppc, self.margin_cells, round(sigma, 1))
         h, w = gray.shape
-        pad = int(np.ceil(0.3 * side)) + 4
-        x0, y0 = np.floor(c0.min(0)).astype(int) - pad
-        x1, y1 = np.ceil(c0.max(0)).astype(int) + pad
-        x0, y0, x1, y1 = max(0, x0), max(0, y0), min(w, x1), min(h, y1)
+        pad = int(0.3 * side) + 5
+        lo, hi = c0.min(0), c0.max(0)
+        x0, y0 = max(0, int(lo[0]) - pad), max(0, int(lo[1]) - pad)
+        x1, y1 = min(w, int(hi[0]) + pad + 1), min(h, int(hi[1]) + pad + 1)
         if x1 - x0 < 8 or y1 - y0 < 8:
             return None
-        crop = gray[y0:y1, x0:x1].astype(np.float32) / 255.0
-        H0 = cv2.getPerspectiveTransform(tc.astype(np.float32), (c0 - [x0, y0]).astype(np.float32))
+        crop = gray[y0:y1, x0:x1].astype(np.float32) * np.float32(1.0 / 255.0)
+        off = np.array([x0, y0], float)
+        H0 = cv2.getPerspectiveTransform(tc.astype(np.float32), (c0 - off).astype(np.float32))
         H0 = (H0 / H0[2, 2]).astype(np.float32)
         try:
             if coarse:
@@ -142,11 +144,13 @@ class EccRefiner:
             rho, H = cv2.findTransformECC(tpl, crop, H0, cv2.MOTION_HOMOGRAPHY, self.criteria, None, 1)
         except cv2.error:
             return None
-        p = np.c_[tc, np.ones(4)] @ H.astype(float).T
-        if np.any(p[:, 2] <= 0):
+        p = tc @ H[:2, :2].T.astype(float) + H[:2, 2]
+        q = tc @ H[2, :2].astype(float) + H[2, 2]
+        if np.any(q <= 0):
             return None
-        c1 = p[:, :2] / p[:, 2:] + [x0, y0]
-        if not np.all(np.isfinite(c1)) or np.max(np.linalg.norm(c1 - c0, axis=1)) > 0.35 * side:
+        c1 = p / q[:, None] + off
+        moved = c1 - c0
+        if not np.all(np.isfinite(c1)) or float((moved * moved).sum(1).max()) > (0.35 * side) ** 2:
             return None
         if not _convex(c1):
             return None
@@ -154,6 +158,7 @@ class EccRefiner:
 
 
 def _convex(c: NDArray[np.float64]) -> bool:
-    d = np.roll(c, -1, axis=0) - c
-    cross = d[:, 0] * np.roll(d, -1, axis=0)[:, 1] - d[:, 1] * np.roll(d, -1, axis=0)[:, 0]
-    return bool(np.all(cross > 0) or np.all(cross < 0))
+    d = c[[1, 2, 3, 0]] - c
+    e = d[[1, 2, 3, 0]]
+    cross = d[:, 0] * e[:, 1] - d[:, 1] * e[:, 0]
+    return bool((cross > 0).all() or (cross < 0).all())

@@ -322,7 +322,9 @@ class Tracker:
                 M.append(np.zeros(0, np.int64))
         return ToolObservations(X, P, W, M)
 
-    def _predicted_faces(self, ti: int, T: NDArray[np.float64], obs: list[list[_Obs]], grays) -> list[list[_Obs]]:
+    def _predicted_faces(
+        self, ti: int, T: NDArray[np.float64], obs: list[list[_Obs]], grays, coarse: bool = True
+    ) -> list[list[_Obs]]:
         """Faces of tool ti not yet observed, looked for where pose T puts them, in both views.
 
         When the pose comes from one view only, its depth is uncertain by a few per cent, which moves
@@ -350,7 +352,7 @@ class Tracker:
                     if mid in have:
                         continue
                     o = MarkerObservation(mid, px[k], "predicted")
-                    r = self._refined(grays[v], o, required=True, coarse=True)
+                    r = self._refined(grays[v], o, required=True, coarse=coarse or mono)
                     if r is not None:
                         out.append(r)
                         have.add(mid)
@@ -365,6 +367,9 @@ class Tracker:
         s = self._state[ti]
         lost = (ToolPose(t=t, tool=tool.name, T_cam_tool=None, status="lost"), [[], []])
         base = self._tool_obs(ti, obs)
+        fast = self._fast_path(ti, obs, base, pred, grays)
+        if fast is not None:
+            return self._finish(ti, tool, s, t, *fast)
         sols: list[PoseSolution] = []
         if base.n_corners >= 4:
             sols = solve_tool_pose(self.rig, tool, base, pred)
@@ -395,6 +400,34 @@ class Tracker:
                     sol = self._weighted_solve(ti, o, best.T_cam_tool)
                     if sol is not None:
                         best, best_obs = sol, o
+        return self._finish(ti, tool, s, t, best, best_obs)
+
+    def _fast_path(self, ti: int, obs, base: ToolObservations, pred, grays):
+        """Tracking: start from the prediction alone, and keep the result if it agrees with it.
+
+        A prediction that was right stays right (it was settled with the full evidence before); a
+        solution far from it, or a poor fit, sends the frame down the full path of several starts.
+        """
+        if pred is None or base.n_corners < 4:
+            return None
+        sol = self._weighted_solve(ti, obs, pred)
+        if sol is None or sol.rms_px > self.config.max_rms_px:
+            return None
+        if se3.translation_distance(sol.T_cam_tool, pred) > 0.004 or se3.rotation_angle(sol.T_cam_tool, pred) > 0.1:
+            return None
+        if self.config.predict_faces and self.config.refine:
+            # The pose is good to a fraction of a pixel here: no need for ECC's wide basin.
+            extra = self._predicted_faces(ti, sol.T_cam_tool, obs, grays, coarse=False)
+            if extra[0] or extra[1]:
+                o = [obs[0] + extra[0], obs[1] + extra[1]]
+                again = self._weighted_solve(ti, o, sol.T_cam_tool)
+                if again is not None:
+                    sol, obs = again, o
+        return sol, obs
+
+    def _finish(self, ti: int, tool: ToolBody, s: _ToolState, t: float, best, best_obs):
+        c = self.config
+        lost = (ToolPose(t=t, tool=tool.name, T_cam_tool=None, status="lost"), [[], []])
         if best is None:
             self._lose(s)
             return lost

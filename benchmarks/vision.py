@@ -1,0 +1,204 @@
+"""Vision benchmarks: stereo tool-pose accuracy, continuity on a moving sequence, per-frame throughput.
+
+Run: ``python benchmarks/vision.py`` (``--poses 1000 --frames 300`` by default; ``--quick`` for a short
+run). Images come from the small synthetic renderer (:mod:`visuoteach.vision.synth`): 640x480, fx = 600,
+a 0.1 m baseline, 10 mm markers on 12 mm prism faces at 0.3 m, Gaussian blur 1.0-1.3 px and noise
+sigma 4-6 grey levels (webcam-like); the moving sequence adds motion blur over a third of the frame
+period. Errors are of the prism (marker body) frame, where the markers are; at the needle driver's jaws,
+60 mm further, a rotation error adds 1 mm per degree.
+
+Goals (issue 4): accuracy over >= 1000 random poses, median translation <= 0.2 mm, median rotation
+<= 0.5 deg, rotation errors > 10 deg in <= 0.2 % of frames; continuity: a pose in >= 98 % of frames of a
+sequence where the plain detector finds the tool in <= 80 %, none more than 1 mm off; throughput:
+the whole step for a stereo pair with three tools >= 60 pairs/s, against bare ``detectMarkers``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import cv2
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from visuoteach.geometry import se3
+from visuoteach.vision import CameraModel, Frame, StereoFrame, StereoRig, load_tools
+from visuoteach.vision.synth import RenderStyle, render_stereo
+from visuoteach.vision.tracker import Tracker, TrackerConfig
+
+CAM = CameraModel.ideal(600.0, (640, 480))
+RIG = StereoRig(CAM, CAM, se3.make(None, [-0.1, 0.0, 0.0]))
+TOOLS = load_tools()
+
+
+def _plain_detector() -> cv2.aruco.ArucoDetector:
+    """The paper's floor: cv2.aruco as it comes, with only the adjacent-face distance lowered."""
+    p = cv2.aruco.DetectorParameters()
+    p.minMarkerDistanceRate = 0.05
+    p.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    return cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50), p)
+
+
+def _errors(T_est, T_true, tool):
+    A, B = T_est @ tool.T_tool_body, T_true @ tool.T_tool_body
+    return float(np.linalg.norm(A[:3, 3] - B[:3, 3]) * 1e3), float(np.degrees(se3.rotation_angle(A, B)))
+
+
+def accuracy(n: int, seed: int = 0) -> None:
+    """Single stereo frames of the needle driver's prism at random orientations, 0.3 m away."""
+    rng = np.random.default_rng(seed)
+    tool = TOOLS["driver_a"]
+    tracker = Tracker(RIG, [tool], TrackerConfig(threads=1))
+    et, er, lost, t_step = [], [], 0, []
+    for _ in range(n):
+        R = Rotation.random(random_state=rng.integers(2**31)).as_matrix()
+        centre = [0.05 + rng.uniform(-0.03, 0.03), rng.uniform(-0.03, 0.03), 0.3]
+        T = se3.make(R, centre) @ se3.inv(tool.T_tool_body)
+        style = RenderStyle(blur_sigma_px=rng.uniform(1.0, 1.3), noise_sigma=rng.uniform(4.0, 6.0))
+        left, right = render_stereo(RIG, [(tool, T)], style, rng)
+        tracker.reset()  # every frame on its own: no prior
+        t0 = time.perf_counter()
+        pose = tracker.step(StereoFrame(Frame(left, 0.0, 0.0), Frame(right, 0.0, 0.0), 0))[0]
+        t_step.append(time.perf_counter() - t0)
+        if not pose.ok:
+            lost += 1
+            continue
+        e_t, e_r = _errors(pose.T_cam_tool, T, tool)
+        et.append(e_t)
+        er.append(e_r)
+    et, er = np.array(et), np.array(er)
+    print(f"accuracy: {n} random poses, {len(et)} with a pose ({100 * len(et) / n:.1f} %; {lost} with no marker found)")
+    print(
+        f"  translation median {np.median(et):.3f} mm (p95 {np.percentile(et, 95):.3f}, max {et.max():.2f});"
+        f" rotation median {np.median(er):.3f} deg (p95 {np.percentile(er, 95):.2f}, max {er.max():.2f});"
+        f" > 10 deg: {100 * np.mean(er > 10):.2f} %   [goals 0.2 mm, 0.5 deg, 0.2 %]"
+    )
+    print(f"  single-frame solve (cold, one tool): median {1e3 * np.median(t_step):.1f} ms")
+
+
+def _sequence_poses(tool_name: str, t: float, phase: float = 0.0, speed: float = 3.0):
+    tool = TOOLS[tool_name]
+    s = speed
+    if tool_name == "mandrel":
+        centre = [0.05 + 0.01 * np.sin(0.5 * s * t), 0.035, 0.3 + 0.01 * np.sin(0.3 * s * t)]
+        rv = [0.0, 1.5708 + 0.2 * np.sin(0.4 * s * t), 0.0]
+        R = Rotation.from_rotvec(rv) * Rotation.from_rotvec([0.0, 0.0, 0.5 * s * t])
+        return se3.make(R, centre) @ se3.inv(tool.T_tool_body)
+    x0 = {"driver_a": 0.0, "driver_b": 0.1}.get(tool_name, 0.05)
+    centre = [
+        x0 + 0.03 * np.sin(s * t + phase),
+        -0.02 + 0.02 * np.sin(0.7 * s * t + phase),
+        0.3 + 0.02 * np.sin(0.5 * s * t),
+    ]
+    rv = [1.5 + 0.3 * np.sin(0.8 * s * t + phase), 0.4 * np.sin(0.6 * s * t), 0.2 + 0.4 * s * t]
+    return se3.from_rotvec(rv, centre) @ se3.inv(tool.T_tool_body)
+
+
+def render_sequence(names: list[str], n: int, seed: int = 0, fps: float = 30.0, speed: float = 3.0):
+    """Frames of moving tools, with motion blur over a third of the frame period; and the true poses."""
+    rng = np.random.default_rng(seed)
+    frames, truth = [], []
+    for k in range(n):
+        t = k / fps
+        poses = [_sequence_poses(m, t, i * 1.3, speed) for i, m in enumerate(names)]
+        later = [_sequence_poses(m, t + 1.0 / (3 * fps), i * 1.3, speed) for i, m in enumerate(names)]
+        blur = []
+        for m, T0, T1 in zip(names, poses, later, strict=True):
+            c = TOOLS[m].corners_tool().reshape(-1, 3)
+            blur.append((CAM.project(se3.transform_points(T1, c)) - CAM.project(se3.transform_points(T0, c))).mean(0))
+        d = np.mean(blur, axis=0)  # one blur for the image: the tools move alike
+        style = RenderStyle(
+            blur_sigma_px=1.1, noise_sigma=5.0, motion_blur_px=float(np.linalg.norm(d)),
+            motion_angle_rad=float(np.arctan2(d[1], d[0])),
+        )  # fmt: skip
+        left, right = render_stereo(RIG, [(TOOLS[m], T) for m, T in zip(names, poses, strict=True)], style, rng)
+        frames.append(StereoFrame(Frame(left, t, t), Frame(right, t, t), k))
+        truth.append(poses)
+    return frames, truth
+
+
+def continuity(n: int) -> None:
+    tool = TOOLS["driver_a"]
+    frames, truth = render_sequence(["driver_a"], n)
+    plain = _plain_detector()
+    found = 0
+    for f in frames:
+        hit = False
+        for im in (f.left.image, f.right.image):
+            _, ids, _ = plain.detectMarkers(im)
+            hit |= ids is not None and bool(np.isin(np.ravel(ids), tool.ids).any())
+        found += hit
+    tracker = Tracker(RIG, [tool])
+    errs, status = [], []
+    for f, T in zip(frames, truth, strict=True):
+        p = tracker.step(f)[0]
+        status.append(p.status)
+        if p.ok:
+            errs.append(_errors(p.T_cam_tool, T[0], tool)[0])
+    tracker.close()
+    errs = np.array(errs)
+    st = {s: status.count(s) for s in ("detected", "tracked", "lost")}
+    print(f"continuity: {n} frames at 30 Hz; plain cv2.aruco finds the tool in {100 * found / n:.1f} % of frames")
+    print(
+        f"  ours: a pose in {100 * len(errs) / n:.1f} % ({st}); translation error median {np.median(errs):.3f} mm,"
+        f" max {errs.max():.3f} mm, {int(np.sum(errs > 1.0))} frames > 1 mm   [goals >= 98 %, none > 1 mm]"
+    )
+
+
+def throughput(n: int) -> None:
+    names = ["driver_a", "driver_b", "mandrel"]
+    frames, _ = render_sequence(names, n, seed=1)
+    plain = _plain_detector()
+
+    def bare():
+        for f in frames:
+            plain.detectMarkers(f.left.image)
+            plain.detectMarkers(f.right.image)
+
+    results = {}
+    for threads in (1, 2):
+        tracker = Tracker(RIG, [TOOLS[m] for m in names], TrackerConfig(threads=threads))
+        times, ok = [], 0
+        for f in frames:
+            t0 = time.perf_counter()
+            poses = tracker.step(f)
+            times.append(time.perf_counter() - t0)
+            ok += sum(p.ok for p in poses)
+        tracker.close()
+        results[threads] = (float(np.median(times[5:])), ok / (3 * n))
+    t_bare = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        bare()
+        t_bare.append((time.perf_counter() - t0) / n)
+    tb = float(np.median(t_bare))
+    print(f"throughput: {n} stereo pairs, three tools (two 5-face drivers, an 8-face mandrel)")
+    for threads, (ts, share) in results.items():
+        print(
+            f"  Tracker.step, {threads} thread(s): median {1e3 * ts:.2f} ms = {1 / ts:.1f} pairs/s"
+            f" (poses for {100 * share:.1f} % of tool-frames); bare detectMarkers on both images"
+            f" {1e3 * tb:.2f} ms = {1 / tb:.1f} pairs/s; ratio step / detectMarkers {ts / tb:.2f}"
+        )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--poses", type=int, default=1000)
+    ap.add_argument("--frames", type=int, default=300)
+    ap.add_argument("--quick", action="store_true", help="100 poses, 60 frames")
+    ap.add_argument("--only", choices=["accuracy", "continuity", "throughput"])
+    a = ap.parse_args()
+    if a.quick:
+        a.poses, a.frames = 100, 60
+    cv2.setRNGSeed(0)
+    if a.only in (None, "accuracy"):
+        accuracy(a.poses)
+    if a.only in (None, "continuity"):
+        continuity(a.frames)
+    if a.only in (None, "throughput"):
+        throughput(a.frames)
+
+
+if __name__ == "__main__":
+    main()

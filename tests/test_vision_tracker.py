@@ -1,0 +1,143 @@
+"""The per-frame tracker on renders with ground truth: accuracy, continuity, several tools, errors."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from visuoteach.errors import InvalidInputError
+from visuoteach.geometry import se3
+from visuoteach.vision import CameraModel, Frame, StereoFrame, StereoRig, load_tools
+from visuoteach.vision.synth import RenderStyle, render_stereo
+from visuoteach.vision.tools import Marker, ToolBody
+from visuoteach.vision.tracker import Tracker, TrackerConfig
+
+CAM = CameraModel.ideal(600.0, (640, 480))
+RIG = StereoRig(CAM, CAM, se3.make(None, [-0.1, 0.0, 0.0]))
+TOOLS = load_tools()
+DRIVER = TOOLS["driver_a"]
+
+
+def _frame(left, right, k=0, t=0.0):
+    return StereoFrame(Frame(left, t, t), Frame(right, t, t), k)
+
+
+def _body_errors(T_est, T_true, tool):
+    A, B = T_est @ tool.T_tool_body, T_true @ tool.T_tool_body
+    return float(np.linalg.norm(A[:3, 3] - B[:3, 3])), float(se3.rotation_angle(A, B))
+
+
+def test_accuracy_on_random_stereo_renders(rng):
+    """10 mm faces at 0.3 m, 640x480, blur 1.0-1.3 px, noise 4-6: sub-0.2 mm, sub-degree, no flips."""
+    tracker = Tracker(RIG, [DRIVER], TrackerConfig(threads=1))
+    et, er, n = [], [], 40
+    for _ in range(n):
+        R = Rotation.random(random_state=rng.integers(2**31)).as_matrix()
+        T = se3.make(R, [0.05 + rng.uniform(-0.03, 0.03), rng.uniform(-0.03, 0.03), 0.3]) @ se3.inv(DRIVER.T_tool_body)
+        style = RenderStyle(blur_sigma_px=rng.uniform(1.0, 1.3), noise_sigma=rng.uniform(4.0, 6.0))
+        tracker.reset()
+        p = tracker.step(_frame(*render_stereo(RIG, [(DRIVER, T)], style, rng)))[0]
+        if p.ok:
+            assert p.status == "detected" and p.n_corners >= 8
+            assert np.all(np.linalg.eigvalsh(p.covariance) > 0)
+            e_t, e_r = _body_errors(p.T_cam_tool, T, DRIVER)
+            et.append(e_t)
+            er.append(e_r)
+    assert len(et) >= 0.6 * n  # the rest: no marker decodable at all (a face edge-on, say)
+    assert np.median(et) < 0.2e-3
+    assert np.median(er) < np.radians(0.7)
+    assert np.max(er) < np.radians(10)
+
+
+def _sequence(names, n, rng, speed=3.0, blur_px=3.0):
+    def pose(name, t, phase):
+        tool = TOOLS[name]
+        x0 = {"driver_a": 0.0, "driver_b": 0.1, "mandrel": 0.05}[name]
+        y0 = 0.035 if name == "mandrel" else -0.02
+        c = [
+            x0 + 0.03 * np.sin(speed * t + phase),
+            y0 + 0.02 * np.sin(0.7 * speed * t),
+            0.3 + 0.02 * np.sin(0.5 * speed * t),
+        ]
+        if name == "mandrel":
+            R = Rotation.from_rotvec([0.0, 1.5708, 0.0]) * Rotation.from_rotvec([0.0, 0.0, 0.5 * speed * t])
+            return se3.make(R, c) @ se3.inv(tool.T_tool_body)
+        rv = [1.5 + 0.3 * np.sin(0.8 * speed * t + phase), 0.4 * np.sin(0.6 * speed * t), 0.2 + 0.4 * speed * t]
+        return se3.from_rotvec(rv, c) @ se3.inv(tool.T_tool_body)
+
+    frames, truth = [], []
+    for k in range(n):
+        t = k / 30.0
+        poses = [pose(m, t, 1.3 * i) for i, m in enumerate(names)]
+        style = RenderStyle(blur_sigma_px=1.1, noise_sigma=5.0, motion_blur_px=blur_px, motion_angle_rad=0.3 * k)
+        frames.append(
+            _frame(*render_stereo(RIG, [(TOOLS[m], T) for m, T in zip(names, poses, strict=True)], style, rng), k, t)
+        )
+        truth.append(poses)
+    return frames, truth
+
+
+def test_continuity_on_a_moving_sequence(rng):
+    frames, truth = _sequence(["driver_a"], 40, rng, blur_px=4.0)
+    params = cv2.aruco.DetectorParameters()
+    params.minMarkerDistanceRate = 0.05
+    plain = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50), params)
+    plain_hits = sum(
+        any(np.size(plain.detectMarkers(im)[1]) > 0 for im in (f.left.image, f.right.image)) for f in frames
+    )
+    with Tracker(RIG, [DRIVER]) as tracker:
+        poses = [tracker.step(f)[0] for f in frames]
+    assert plain_hits <= 0.8 * len(frames)
+    first = next(k for k, p in enumerate(poses) if p.ok)
+    assert first <= 3 and all(p.ok for p in poses[first:])  # once found, never lost
+    assert any(p.status == "tracked" for p in poses)
+    for p, T in zip(poses, truth, strict=True):
+        if p.ok:
+            assert _body_errors(p.T_cam_tool, T[0], DRIVER)[0] < 1e-3
+            assert p.t == pytest.approx(frames[poses.index(p)].t_capture)
+
+
+def test_three_tools_and_two_threads_agree(rng):
+    names = ["driver_a", "driver_b", "mandrel"]
+    frames, truth = _sequence(names, 8, rng)
+    out = {}
+    for threads in (1, 2):
+        with Tracker(RIG, [TOOLS[m] for m in names], TrackerConfig(threads=threads)) as tracker:
+            out[threads] = [tracker.step(f) for f in frames]
+    for k, poses in enumerate(out[1]):
+        assert [p.tool for p in poses] == names
+        for i, p in enumerate(poses):
+            assert p.ok, (k, p.tool)
+            assert _body_errors(p.T_cam_tool, truth[k][i], TOOLS[names[i]])[0] < 0.5e-3
+            np.testing.assert_allclose(p.T_cam_tool, out[2][k][i].T_cam_tool, atol=1e-12)
+
+
+def test_lost_and_reset(rng):
+    tracker = Tracker(RIG, [DRIVER], TrackerConfig(threads=1))
+    empty = np.full((480, 640), 110, np.uint8)
+    p = tracker.step(_frame(empty, empty))[0]
+    assert p.status == "lost" and not p.ok and p.T_cam_tool is None and np.isnan(p.reprojection_rms_px)
+    T = se3.from_rotvec([1.5, 0.2, 0.3], [0.05, 0.0, 0.3]) @ se3.inv(DRIVER.T_tool_body)
+    left, right = render_stereo(RIG, [(DRIVER, T)], RenderStyle(blur_sigma_px=0.9, noise_sigma=3.0), rng)
+    assert tracker.step(_frame(left, right, 1, 0.033))[0].status == "detected"
+    # The tool vanishes (a hand over it): no pose is made up from the last one.
+    assert tracker.step(_frame(empty, empty, 2, 0.066))[0].status == "lost"
+    tracker.reset()
+    assert tracker.last_observations == [[], []]
+    assert tracker.step(_frame(cv2.cvtColor(left, cv2.COLOR_GRAY2BGR), right))[0].ok  # BGR is accepted
+
+
+def test_bad_input():
+    tracker = Tracker(RIG, [DRIVER])
+    small = np.zeros((240, 320), np.uint8)
+    with pytest.raises(InvalidInputError, match="left image is 320x240"):
+        tracker.step(_frame(small, small))
+    twin = ToolBody("twin", "DICT_4X4_50", (Marker(0, 0.01, np.eye(4)),))
+    with pytest.raises(InvalidInputError, match="marker 0"):
+        Tracker(RIG, [DRIVER, twin])
+    with pytest.raises(InvalidInputError, match="threads"):
+        TrackerConfig(threads=3)
+    with pytest.raises(InvalidInputError, match="no tools"):
+        Tracker(RIG, [])
