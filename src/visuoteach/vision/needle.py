@@ -1,0 +1,286 @@
+"""Needle grasp detection: where the curved needle sits in the jaws of the driver holding it.
+
+At the start of each stitch cycle the paper measures the needle's pose relative to the driver
+(``T_tool_needle``), since fabric tension shifts it in the jaws. Given the driver's pose and a stereo
+pair, this module
+
+1. predicts where the needle should be from the nominal grasp and keeps a band of pixels around that
+   arc in each image (wide enough for the grasp to have slipped by a few millimetres);
+2. segments the needle in that band with a ridge filter: the needle is a wire about a pixel wide, which
+   the largest-magnitude eigenvalue of the image's Hessian (at the scale of the blur) singles out from
+   edges and flat regions; its response, thresholded against the band's own noise level, weights each
+   pixel;
+3. fits the known arc (the :class:`NeedleSpec`'s radius and arc length) in 3-D by robust least squares
+   (``scipy.optimize.least_squares``, soft-L1 loss) against both views at once: every needle pixel's
+   distance to the projected arc, and every point of the projected arc's distance to the nearest needle
+   pixel (so the arc cannot slide along its circle beyond what is seen), from a few starting grasp
+   angles.
+
+The result reports the fit's residual; when too few needle pixels are found in either view,
+:class:`NeedleNotFoundError` is raised instead of a guess.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import least_squares
+
+from visuoteach.errors import DegenerateInputError, InvalidInputError
+from visuoteach.geometry import se3
+from visuoteach.vision.camera import StereoRig
+from visuoteach.vision.sewing import NeedleSpec
+
+__all__ = ["NeedleGrasp", "NeedleNotFoundError", "detect_needle_grasp", "segment_needle"]
+
+
+class NeedleNotFoundError(DegenerateInputError):
+    """The needle was not seen near the driver's jaws (in one view or both)."""
+
+
+@dataclass(frozen=True)
+class NeedleGrasp:
+    """The needle's pose in the jaws, as measured.
+
+    Attributes
+    ----------
+    T_tool_needle : ndarray, shape (4, 4)
+        Pose of the needle frame in the holding tool's frame.
+    T_cam_needle : ndarray, shape (4, 4)
+        The same in ``cam`` (with the tool pose given).
+    residual_px : float
+        RMS distance of the needle pixels to the fitted arc, over both views (pixels).
+    n_pixels : tuple of int
+        Needle pixels used in the left and right images.
+    """
+
+    T_tool_needle: NDArray[np.float64]
+    T_cam_needle: NDArray[np.float64]
+    residual_px: float
+    n_pixels: tuple[int, int]
+
+    def tip_tool(self, needle: NeedleSpec) -> NDArray[np.float64]:
+        """The needle tip in the tool frame (m), shape (3,)."""
+        return se3.transform_points(self.T_tool_needle, needle.tip)
+
+
+def _ridge(gray: NDArray[np.uint8], sigma_px: float, polarity: str) -> NDArray[np.float32]:
+    """Ridge strength: the Hessian eigenvalue of largest magnitude, signed for the wanted polarity."""
+    g = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), sigma_px)
+    dxx = cv2.Sobel(g, cv2.CV_32F, 2, 0, ksize=3)
+    dyy = cv2.Sobel(g, cv2.CV_32F, 0, 2, ksize=3)
+    dxy = cv2.Sobel(g, cv2.CV_32F, 1, 1, ksize=3)
+    half_tr = 0.5 * (dxx + dyy)
+    disc = np.sqrt(0.25 * (dxx - dyy) ** 2 + dxy**2)
+    lo, hi = half_tr - disc, half_tr + disc  # eigenvalues, lo <= hi
+    bright = np.maximum(-lo, 0.0) - np.maximum(hi, 0.0)  # strongly curved down across, flat along
+    dark = np.maximum(hi, 0.0) - np.maximum(-lo, 0.0)
+    r = {"bright": bright, "dark": dark, "any": np.maximum(bright, dark)}[polarity]
+    return np.maximum(r, 0.0) * sigma_px**2  # scale-normalised
+
+
+def segment_needle(
+    gray: NDArray[np.uint8],
+    band: NDArray[np.bool_],
+    *,
+    sigma_px: float = 1.0,
+    polarity: Literal["bright", "dark", "any"] = "bright",
+    threshold_sigmas: float = 6.0,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Pixels of a thin wire inside a band of an image, and their ridge strengths.
+
+    Parameters
+    ----------
+    gray : ndarray, shape (h, w), uint8
+    band : ndarray of bool, shape (h, w)
+        Where to look.
+    sigma_px : float
+        Scale of the ridge filter (pixels), about the image blur.
+    polarity : {"bright", "dark", "any"}
+        A wire brighter or darker than its surroundings.
+    threshold_sigmas : float
+        Pixels are kept whose strength exceeds this many standard deviations of the response outside
+        the band (and its 99.5th percentile there, and a quarter of the band's strongest).
+
+    Returns
+    -------
+    pixels : ndarray, shape (n, 2)
+        ``(x, y)`` pixel coordinates.
+    strength : ndarray, shape (n,)
+    """
+    ys, xs = np.nonzero(band)
+    if len(xs) == 0:
+        return np.zeros((0, 2)), np.zeros(0)
+    x0, x1, y0, y1 = max(xs.min() - 12, 0), xs.max() + 13, max(ys.min() - 12, 0), ys.max() + 13
+    r = _ridge(gray[y0:y1, x0:x1], sigma_px, polarity)
+    vals = r[ys - y0, xs - x0]
+    # The noise level: the response outside the band, in the same crop (the band holds the needle).
+    outside = np.ones(r.shape, bool)
+    outside[ys - y0, xs - x0] = False
+    noise = r[outside]
+    level = float(np.percentile(noise, 99.5)) if noise.size > 50 else 0.0
+    thr = max(level, threshold_sigmas * float(np.std(noise)) if noise.size > 50 else 0.0, 0.25 * float(vals.max()))
+    keep = vals > thr
+    return np.column_stack([xs[keep], ys[keep]]).astype(float), vals[keep].astype(float)
+
+
+def _arc_band(rig: StereoRig, v: int, T_cam_needle_list, needle: NeedleSpec, width_px: float):
+    cam = (rig.left, rig.right)[v]
+    T_v = (np.eye(4), rig.T_right_left)[v]
+    w, h = cam.image_size
+    mask = np.zeros((h, w), np.uint8)
+    for T in T_cam_needle_list:
+        p = cam.project(se3.transform_points(T_v @ T, needle.points(60)))
+        if not np.all(np.isfinite(p)):
+            continue
+        cv2.polylines(mask, [np.round(p).astype(np.int32).reshape(-1, 1, 2)], False, 255, 1)
+    mask = cv2.dilate(mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * int(width_px) + 1,) * 2))
+    return mask > 0
+
+
+def detect_needle_grasp(
+    rig: StereoRig,
+    images: tuple[NDArray[np.uint8], NDArray[np.uint8]],
+    T_cam_tool: NDArray[np.float64],
+    needle: NeedleSpec,
+    T_tool_needle_nominal: NDArray[np.float64] | None = None,
+    *,
+    slip_rad: float = 0.5,
+    tilt_rad: float = 0.35,
+    band_px: float = 4.0,
+    sigma_px: float = 1.0,
+    polarity: Literal["bright", "dark", "any"] = "bright",
+    min_pixels: int = 8,
+    grasp_sigma_m: float = 3e-4,
+) -> NeedleGrasp:
+    """Measure ``T_tool_needle`` from a stereo pair and the holding tool's pose.
+
+    Parameters
+    ----------
+    rig : StereoRig
+    images : (left, right) ndarrays, shape (h, w) or (h, w, 3), uint8
+    T_cam_tool : ndarray, shape (4, 4)
+        Pose of the holding driver (from the tracker).
+    needle : NeedleSpec
+        Radius and arc length of the needle.
+    T_tool_needle_nominal : ndarray, shape (4, 4), optional
+        The expected grasp; ``needle.T_tool_needle()`` by default.
+    slip_rad, tilt_rad : float
+        How far the needle may have turned along its arc in the jaws, and about the jaws' axis (tool
+        ``y``), from the nominal grasp: the search band covers these.
+    band_px : float
+        Half-width of the search band around the predicted arcs (pixels).
+    sigma_px : float
+        Ridge filter scale (pixels).
+    polarity : {"bright", "dark", "any"}
+        The needle is brighter (polished steel under light) or darker than what is behind it.
+    min_pixels : int
+        Needle pixels needed in each view.
+    grasp_sigma_m : float
+        How far (1 sigma, m) the wire may sit from the nominal grasp point other than by sliding along
+        its arc or tilting: the jaws clamp it. A prior in the fit, worth one pixel of residual per sigma;
+        it anchors the needle's depth, which stereo alone measures poorly on an 8 mm needle.
+
+    Returns
+    -------
+    NeedleGrasp
+
+    Raises
+    ------
+    NeedleNotFoundError
+        Fewer than ``min_pixels`` needle pixels in a view, or the fit does not converge onto them.
+    InvalidInputError
+        Images of the wrong size.
+    """
+    T_nom = needle.T_tool_needle() if T_tool_needle_nominal is None else se3.as_pose(T_tool_needle_nominal)
+    T_cam_tool = se3.as_pose(T_cam_tool, "needle grasp: T_cam_tool")
+    grays = []
+    for v, im in enumerate(images):
+        w, h = (rig.left, rig.right)[v].image_size
+        if im.shape[:2] != (h, w):
+            raise InvalidInputError(f"needle grasp: image {v} is {im.shape[1]}x{im.shape[0]}, rig says {w}x{h}")
+        grays.append(im if im.ndim == 2 else cv2.cvtColor(im, cv2.COLOR_BGR2GRAY))
+
+    # The grasp as a perturbation of the nominal one, in the tool frame: T_tool_needle = G(x) T_nom, with
+    # x = (slip about the needle axis through the jaws, tilt about tool y, yaw about tool x, offset).
+    def grasp(x: NDArray[np.float64]) -> NDArray[np.float64]:
+        # Turning the needle about its own axis slides the arc through the jaws (slip); then the whole
+        # needle is tilted about the jaws (the tool origin) and shifted.
+        return se3.from_rotvec([x[2], x[1], 0.0], x[3:6]) @ T_nom @ se3.from_rotvec([0.0, 0.0, x[0]])
+
+    # Several starts: a circle seen obliquely has two nearly equally good orientations (the conic's
+    # ambiguity), and the slip may be large.
+    starts = [
+        np.array([s, t, u, 0.0, 0.0, 0.0])
+        for s in (-0.5 * slip_rad, 0.0, 0.5 * slip_rad)
+        for t, u in (
+            (0.0, 0.0),
+            (0.5 * tilt_rad, 0.0),
+            (-0.5 * tilt_rad, 0.0),
+            (0.0, 0.5 * tilt_rad),
+            (0.0, -0.5 * tilt_rad),
+        )
+    ]
+    band_poses = [T_cam_tool @ grasp(np.array([s, t, 0, 0, 0, 0])) for s in np.linspace(-slip_rad, slip_rad, 5)
+                  for t in np.linspace(-tilt_rad, tilt_rad, 3)]  # fmt: skip
+    px, wt, dts = [], [], []
+    for v in (0, 1):
+        band = _arc_band(rig, v, band_poses, needle, band_px)
+        p, s = segment_needle(grays[v], band, sigma_px=sigma_px, polarity=polarity)
+        if len(p) < min_pixels:
+            side = "left" if v == 0 else "right"
+            raise NeedleNotFoundError(
+                f"needle grasp: only {len(p)} needle pixels near the jaws in the {side} image (need {min_pixels})"
+            )
+        px.append(p)
+        wt.append(np.sqrt(s / np.median(s)).clip(0.3, 2.0))
+        mask = np.full(grays[v].shape, 255, np.uint8)
+        mask[p[:, 1].astype(int), p[:, 0].astype(int)] = 0
+        dts.append(cv2.distanceTransform(mask, cv2.DIST_L2, 5))
+    cams = (rig.left, rig.right)
+    T_views = (np.eye(4), rig.T_right_left)
+    arc = needle.points(48)
+    dense = needle.points(100)
+
+    def residuals(x: NDArray[np.float64]) -> NDArray[np.float64]:
+        T = T_cam_tool @ grasp(x)
+        out = []
+        for v in (0, 1):
+            q = cams[v].project(se3.transform_points(T_views[v] @ T, dense))
+            # Pixel to arc: distance to the nearest of the densely sampled arc points (about 0.3 px apart).
+            d2 = ((px[v][:, None, :] - q[None, :, :]) ** 2).sum(-1)
+            out.append(np.sqrt(d2.min(1) + 1e-12) * wt[v])
+            # Arc to pixels: the distance map of the needle pixels along the arc, bilinear.
+            qa = cams[v].project(se3.transform_points(T_views[v] @ T, arc)).astype(np.float32)
+            d = cv2.remap(dts[v], qa[:, 0:1], qa[:, 1:2], cv2.INTER_LINEAR, borderValue=50.0).ravel()
+            out.append(0.5 * d.astype(float))
+        # The jaws clamp the wire: the needle cannot move far from them other than along its arc.
+        out.append(np.asarray(x[3:6]) / grasp_sigma_m)
+        return np.concatenate(out)
+
+    opts = dict(loss="soft_l1", f_scale=1.0, x_scale=[0.1, 0.1, 0.1, 1e-3, 1e-3, 1e-3])
+    # A few steps from every start, then the most promising two to convergence.
+    rough = sorted((least_squares(residuals, x0, max_nfev=8, **opts) for x0 in starts), key=lambda r: r.cost)
+    best = min((least_squares(residuals, r.x, max_nfev=100, **opts) for r in rough[:2]), key=lambda r: r.cost)
+    T_tool_needle = grasp(best.x)
+    T = T_cam_tool @ T_tool_needle
+    res = []
+    for v in (0, 1):
+        q = cams[v].project(se3.transform_points(T_views[v] @ T, dense))
+        res.append(np.sqrt(((px[v][:, None, :] - q[None, :, :]) ** 2).sum(-1).min(1)))
+    res = np.concatenate(res)
+    inl = res < 2.0
+    if np.mean(inl) < 0.5:
+        raise NeedleNotFoundError(
+            f"needle grasp: the arc fit does not match the needle pixels (only {100 * np.mean(inl):.0f} % within 2 px)"
+        )
+    return NeedleGrasp(
+        T_tool_needle=T_tool_needle,
+        T_cam_needle=T,
+        residual_px=float(np.sqrt(np.mean(res[inl] ** 2))),
+        n_pixels=(len(px[0]), len(px[1])),
+    )

@@ -1,0 +1,81 @@
+"""Needle grasp detection on stereo renders: tip accuracy, the needle not seen, bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from visuoteach.errors import InvalidInputError
+from visuoteach.geometry import se3
+from visuoteach.vision import CameraModel, StereoRig, load_tools
+from visuoteach.vision.needle import NeedleNotFoundError, detect_needle_grasp, segment_needle
+from visuoteach.vision.sewing import NeedleSpec
+from visuoteach.vision.synth import RenderStyle, render_stereo
+
+CAM = CameraModel.ideal(600.0, (640, 480))
+RIG = StereoRig(CAM, CAM, se3.make(None, [-0.1, 0.0, 0.0]))
+TOOL = load_tools()["driver_a"]
+NEEDLE = NeedleSpec()
+
+
+def _case(rng, with_needle=True):
+    """A driver 0.3 m away, shaft inclined towards the camera, holding a needle that slipped and tilted."""
+    rv = [2.4 + rng.uniform(-0.3, 0.3), rng.uniform(-0.4, 0.4), rng.uniform(-3.0, 3.0)]
+    T_cam_tool = se3.from_rotvec(rv, [0.05 + rng.uniform(-0.02, 0.02), rng.uniform(-0.02, 0.02), 0.3])
+    slip, tilt, yaw = rng.uniform(-0.3, 0.3), rng.uniform(-0.2, 0.2), rng.uniform(-0.1, 0.1)
+    T_true = (
+        se3.from_rotvec([yaw, tilt, 0.0], rng.normal(0.0, 3e-4, 3))
+        @ NEEDLE.T_tool_needle()
+        @ se3.from_rotvec([0, 0, slip])
+    )
+    style = RenderStyle(blur_sigma_px=rng.uniform(1.0, 1.3), noise_sigma=rng.uniform(4.0, 6.0))
+    needle = (NEEDLE, T_cam_tool @ T_true) if with_needle else None
+    images = render_stereo(RIG, [(TOOL, T_cam_tool)], style, rng, needle=needle, shafts=True)
+    return images, T_cam_tool, T_true
+
+
+def test_tip_within_half_a_millimetre(rng):
+    errs, nominal = [], []
+    for _ in range(5):
+        images, T_cam_tool, T_true = _case(rng)
+        g = detect_needle_grasp(RIG, images, T_cam_tool, NEEDLE)
+        tip = se3.transform_points(T_true, NEEDLE.tip)
+        errs.append(np.linalg.norm(g.tip_tool(NEEDLE) - tip))
+        nominal.append(np.linalg.norm(se3.transform_points(NEEDLE.T_tool_needle(), NEEDLE.tip) - tip))
+        assert g.residual_px < 1.2 and min(g.n_pixels) >= 20
+        np.testing.assert_allclose(g.T_cam_needle, T_cam_tool @ g.T_tool_needle, atol=1e-12)
+    assert np.median(errs) < 0.4e-3
+    assert np.max(errs) < 0.6e-3
+    # The nominal grasp would be several times further off: the fit measured the slip and the tilt.
+    assert np.mean(errs) < 0.4 * np.mean(nominal)
+
+
+def test_needle_not_seen(rng):
+    images, T_cam_tool, _ = _case(rng, with_needle=False)
+    with pytest.raises(NeedleNotFoundError, match="needle pixels near the jaws"):
+        detect_needle_grasp(RIG, images, T_cam_tool, NEEDLE)
+    # Looking in the wrong place (the tool pose 2 cm off) finds nothing either.
+    images, T_cam_tool, _ = _case(rng)
+    with pytest.raises(NeedleNotFoundError):
+        detect_needle_grasp(RIG, images, se3.make(None, [0.02, 0.0, 0.0]) @ T_cam_tool, NEEDLE)
+
+
+def test_segmentation_finds_a_thin_bright_line(rng):
+    img = np.full((60, 80), 100.0)
+    img[30, 10:70] = 220.0
+    import cv2
+
+    img = np.clip(cv2.GaussianBlur(img, (0, 0), 1.0) + rng.normal(0, 4, img.shape), 0, 255).astype(np.uint8)
+    band = np.zeros(img.shape, bool)
+    band[24:37, 15:65] = True
+    px, strength = segment_needle(img, band)
+    assert len(px) >= 45
+    assert np.abs(np.average(px[:, 1], weights=strength) - 30.0) < 0.1
+    dark, _ = segment_needle(img, band, polarity="dark")
+    assert not np.any(np.abs(dark[:, 1] - 30) < 1.5)  # at most the flanks of the line, never the line
+
+
+def test_bad_image_size(rng):
+    images, T_cam_tool, _ = _case(rng)
+    with pytest.raises(InvalidInputError, match="image 1 is 320x240"):
+        detect_needle_grasp(RIG, (images[0], images[1][:240, :320]), T_cam_tool, NEEDLE)
