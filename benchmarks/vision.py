@@ -24,6 +24,8 @@ from scipy.spatial.transform import Rotation
 
 from visuoteach.geometry import se3
 from visuoteach.vision import CameraModel, Frame, StereoFrame, StereoRig, load_tools
+from visuoteach.vision.needle import NeedleNotFoundError, detect_needle_grasp
+from visuoteach.vision.sewing import NeedleSpec
 from visuoteach.vision.synth import RenderStyle, render_stereo
 from visuoteach.vision.tracker import Tracker, TrackerConfig
 
@@ -182,15 +184,63 @@ def throughput(n: int) -> None:
         )
 
 
+def needle(n: int, seed: int = 2) -> None:
+    """Needle grasp detection: the driver (shaft inclined towards the cameras) holds a needle that has
+    slipped along its arc (up to 0.3 rad), tilted (0.2 rad, 0.1 rad) and shifted (0.3 mm sigma)."""
+    rng = np.random.default_rng(seed)
+    tool, spec = TOOLS["driver_a"], NeedleSpec()
+    tracker = Tracker(RIG, [tool], TrackerConfig(threads=1))
+    e_true, e_tracked, e_nominal, times, missing = [], [], [], [], 0
+    for _ in range(n):
+        rv = [2.4 + rng.uniform(-0.3, 0.3), rng.uniform(-0.4, 0.4), rng.uniform(-3.0, 3.0)]
+        T_cam_tool = se3.from_rotvec(rv, [0.05 + rng.uniform(-0.02, 0.02), rng.uniform(-0.02, 0.02), 0.3])
+        slip, tilt, yaw = rng.uniform(-0.3, 0.3), rng.uniform(-0.2, 0.2), rng.uniform(-0.1, 0.1)
+        T_true = se3.from_rotvec([yaw, tilt, 0.0], rng.normal(0.0, 3e-4, 3)) @ spec.T_tool_needle()
+        T_true = T_true @ se3.from_rotvec([0.0, 0.0, slip])
+        style = RenderStyle(blur_sigma_px=rng.uniform(1.0, 1.3), noise_sigma=rng.uniform(4.0, 6.0))
+        images = render_stereo(RIG, [(tool, T_cam_tool)], style, rng, needle=(spec, T_cam_tool @ T_true), shafts=True)
+        tip_cam = se3.transform_points(T_cam_tool @ T_true, spec.tip)
+        try:
+            t0 = time.perf_counter()
+            g = detect_needle_grasp(RIG, images, T_cam_tool, spec)
+            times.append(time.perf_counter() - t0)
+        except NeedleNotFoundError:
+            missing += 1
+            continue
+        e_true.append(np.linalg.norm(se3.transform_points(T_cam_tool @ g.T_tool_needle, spec.tip) - tip_cam))
+        e_nominal.append(np.linalg.norm(se3.transform_points(T_cam_tool @ spec.T_tool_needle(), spec.tip) - tip_cam))
+        tracker.reset()
+        pose = tracker.step(StereoFrame(Frame(images[0], 0.0, 0.0), Frame(images[1], 0.0, 0.0), 0))[0]
+        if pose.ok:
+            try:
+                g2 = detect_needle_grasp(RIG, images, pose.T_cam_tool, spec)
+                e_tracked.append(np.linalg.norm(se3.transform_points(g2.T_cam_needle, spec.tip) - tip_cam))
+            except NeedleNotFoundError:
+                pass
+    e_true, e_tracked, e_nominal = (1e3 * np.array(x) for x in (e_true, e_tracked, e_nominal))
+    print(f"needle grasp: {n} renders, needle not found in {missing}")
+    print(
+        f"  tip error (true tool pose) median {np.median(e_true):.3f} mm, p95 {np.percentile(e_true, 95):.3f},"
+        f" max {e_true.max():.3f}; nominal grasp would be {np.median(e_nominal):.3f} mm   [goal <= 0.5 mm]"
+    )
+    if len(e_tracked):
+        print(
+            f"  tip error in cam with the tracked tool pose ({len(e_tracked)} frames): median"
+            f" {np.median(e_tracked):.3f} mm, p95 {np.percentile(e_tracked, 95):.3f}, max {e_tracked.max():.3f}"
+        )
+    print(f"  detect_needle_grasp: median {1e3 * np.median(times):.0f} ms")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--poses", type=int, default=1000)
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--quick", action="store_true", help="100 poses, 60 frames")
-    ap.add_argument("--only", choices=["accuracy", "continuity", "throughput"])
+    ap.add_argument("--needles", type=int, default=50)
+    ap.add_argument("--only", choices=["accuracy", "continuity", "throughput", "needle"])
     a = ap.parse_args()
     if a.quick:
-        a.poses, a.frames = 100, 60
+        a.poses, a.frames, a.needles = 100, 60, 10
     cv2.setRNGSeed(0)
     if a.only in (None, "accuracy"):
         accuracy(a.poses)
@@ -198,6 +248,8 @@ def main() -> None:
         continuity(a.frames)
     if a.only in (None, "throughput"):
         throughput(a.frames)
+    if a.only in (None, "needle"):
+        needle(a.needles)
 
 
 if __name__ == "__main__":

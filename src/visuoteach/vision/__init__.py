@@ -19,3 +19,27 @@ __all__ = [
     "load_tools",
     "save_tools",
 ]
+
+# Detection, tracking, pose and needle grasp (issue 4, branch vispose).
+from visuoteach.vision.detect import MarkerDetector, MarkerObservation
+from visuoteach.vision.fbtrack import CornerTracker
+from visuoteach.vision.needle import NeedleGrasp, NeedleNotFoundError, detect_needle_grasp
+from visuoteach.vision.pose import PoseSolution, ToolObservations, refine_pose, solve_tool_pose
+from visuoteach.vision.refine import EccRefiner
+from visuoteach.vision.tracker import Tracker, TrackerConfig
+
+__all__ += [
+    "CornerTracker",
+    "EccRefiner",
+    "MarkerDetector",
+    "MarkerObservation",
+    "NeedleGrasp",
+    "NeedleNotFoundError",
+    "PoseSolution",
+    "ToolObservations",
+    "Tracker",
+    "TrackerConfig",
+    "detect_needle_grasp",
+    "refine_pose",
+    "solve_tool_pose",
+]
