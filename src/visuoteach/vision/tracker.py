@@ -249,12 +249,14 @@ class Tracker:
             return s.T
         return s.T @ se3.exp(xi)
 
-    def _visible(self, ti: int, v: int, T_cam_tool: NDArray[np.float64]) -> tuple[NDArray[np.int64], NDArray]:
+    def _visible(
+        self, ti: int, v: int, T_cam_tool: NDArray[np.float64], min_cos: float = 0.0
+    ) -> tuple[NDArray[np.int64], NDArray]:
         """Markers of tool ti facing view v at this pose, and their projected corners, (k,), (k, 4, 2)."""
         T_view_marker = self._T_views[v] @ T_cam_tool @ self._T_tool_marker[ti]
         pos = T_view_marker[:, :3, 3]
         cos = -np.einsum("ni,ni->n", pos / np.linalg.norm(pos, axis=1, keepdims=True), T_view_marker[:, :3, 2])
-        idx = np.flatnonzero((cos >= self.config.min_face_cos) & (pos[:, 2] > 0))
+        idx = np.flatnonzero((cos >= max(self.config.min_face_cos, min_cos)) & (pos[:, 2] > 0))
         if len(idx) == 0:
             return idx, np.zeros((0, 4, 2))
         P = se3.transform_points(self._T_views[v] @ T_cam_tool, self._corners_tool[ti][idx].reshape(-1, 3))
@@ -323,7 +325,7 @@ class Tracker:
         return ToolObservations(X, P, W, M)
 
     def _predicted_faces(
-        self, ti: int, T: NDArray[np.float64], obs: list[list[_Obs]], grays, coarse: bool = True
+        self, ti: int, T: NDArray[np.float64], obs: list[list[_Obs]], grays, coarse: bool = True, min_cos: float = 0.0
     ) -> list[list[_Obs]]:
         """Faces of tool ti not yet observed, looked for where pose T puts them, in both views.
 
@@ -346,7 +348,7 @@ class Tracker:
                     poses.append(T_cam_view @ U)
             out = []
             for Tp in poses:
-                idx, px = self._visible(ti, v, Tp)
+                idx, px = self._visible(ti, v, Tp, min_cos)
                 for k, mi in enumerate(idx):
                     mid = tool.markers[mi].id
                     if mid in have:
@@ -417,7 +419,8 @@ class Tracker:
             return None
         if self.config.predict_faces and self.config.refine:
             # The pose is good to a fraction of a pixel here: no need for ECC's wide basin.
-            extra = self._predicted_faces(ti, sol.T_cam_tool, obs, grays, coarse=False)
+            # Faces seen very obliquely add little once the pose is known (their weight is cos^2).
+            extra = self._predicted_faces(ti, sol.T_cam_tool, obs, grays, coarse=False, min_cos=0.35)
             if extra[0] or extra[1]:
                 o = [obs[0] + extra[0], obs[1] + extra[1]]
                 again = self._weighted_solve(ti, o, sol.T_cam_tool)
