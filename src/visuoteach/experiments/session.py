@@ -154,11 +154,16 @@ def register_robots(
     source: VisionSource,
     arms: Sequence[str] | None = None,
     *,
-    n_poses: int = 12,
+    n_poses: int = 16,
+    settle_s: float = 1.0,
     seed: int = 0,
     progress: ProgressFn | None = None,
 ) -> dict[str, RobotRegistration]:
-    """Register each arm to the camera by moving its tool through well-spread poses seen by vision."""
+    """Register each arm to the camera by moving its tool through well-spread poses seen by vision.
+
+    ``settle_s`` is the wait after each move before vision is read: the arm's joint servo needs about a
+    second to come to rest after a move of a few centimetres (shorter waits fail the jitter check).
+    """
     names = list(arms) if arms is not None else list(session.robots)
     for i, name in enumerate(names):
         robot = session.robots[name]
