@@ -63,6 +63,7 @@ def calibrate(left: str, right: str, board: str, output: Path, min_pairs: int, c
         TimeElapsedColumn(),
         console=console,
         transient=True,
+        disable=not console.is_terminal,
     ) as bar:
         task = bar.add_task("pairs", total=len(lefts))
         rig = calibrate_stereo(
