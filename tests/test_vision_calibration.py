@@ -20,7 +20,7 @@ from visuoteach.vision.boards import (
     estimate_board_pose,
     parse_board,
 )
-from visuoteach.vision.calibration import calibrate_stereo, calibrate_views, detect_pairs
+from visuoteach.vision.calibration import calibrate_detections, calibrate_stereo, calibrate_views, detect_pairs
 from visuoteach.vision.camera import CameraModel, StereoRig
 from visuoteach.vision.rigfile import load_rig, save_rig
 
@@ -38,8 +38,14 @@ def _pairs(data_root: Path) -> tuple[list[Path], list[Path]]:
 
 
 @pytest.fixture(scope="module")
-def real_rig(data_root: Path) -> StereoRig:
-    return calibrate_stereo(*_pairs(data_root), BOARD)
+def auto(data_root: Path):
+    """The default detection (findChessboardCornersSB, classic as fallback) of every real pair."""
+    return detect_pairs(*_pairs(data_root), BOARD)
+
+
+@pytest.fixture(scope="module")
+def real_rig(auto) -> StereoRig:
+    return calibrate_detections(auto, BOARD)
 
 
 @pytest.fixture(scope="module")
@@ -164,6 +170,21 @@ def test_real_rig_rectifies_corners_onto_the_same_rows(real_rig, classic):
         dy.append(a[:, 1] - b[:, 1])
     dy = np.concatenate(dy)
     assert np.median(np.abs(dy)) < 0.25 and np.sqrt(np.mean(dy**2)) < 0.4
+
+
+def test_held_out_pairs_transfer_left_to_right(auto):
+    # Calibrate without pair k; place the board by PnP in its left image, carry it to the right camera with the
+    # rig, and compare with the corners found there. Held-out error, not the fitted RMS.
+    errors = []
+    for k in range(0, 14, 3):
+        keep = [i for i in range(14) if i != k]
+        rig, _ = calibrate_views([auto.left[i] for i in keep], [auto.right[i] for i in keep], auto.image_size)
+        vl, vr = auto.left[k], auto.right[k]
+        _, rvec, tvec = cv2.solvePnP(vl.object_points, vl.image_points, rig.left.K, rig.left.dist)
+        T_right_board = rig.T_right_left @ se3.from_rotvec(rvec.ravel(), tvec.ravel())
+        px = rig.right.project(se3.transform_points(T_right_board, vr.object_points))
+        errors.append(np.sqrt(np.mean(np.sum((px - vr.image_points) ** 2, axis=1))))
+    assert np.median(errors) < 0.45 and max(errors) < 0.7, errors
 
 
 def test_reversed_corner_order_is_repaired(classic):

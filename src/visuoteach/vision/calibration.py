@@ -35,6 +35,7 @@ from visuoteach.vision.camera import CameraModel, StereoRig
 __all__ = [
     "MIN_PAIRS",
     "PairDetections",
+    "calibrate_detections",
     "calibrate_stereo",
     "calibrate_views",
     "detect_pairs",
@@ -205,7 +206,8 @@ def calibrate_views(
     rig : StereoRig
         With ``rms_px`` the stereo RMS reprojection error and ``meta`` holding ``rms_left_px``,
         ``rms_right_px`` (per-camera), ``rms_fixed_intrinsics_px``, ``rms_joint_px``, ``intrinsics``
-        (``"fixed"`` or ``"joint"``), ``pairs_used``, ``pair_rms_px`` (each pair's RMS over its two images).
+        (``"fixed"`` or ``"joint"``), ``pairs_used``, ``pairs`` (the names of the pairs used) and
+        ``pair_rms_px`` (each of those pairs' RMS over its two images).
     dropped : list of str
         Pairs dropped because their corner order could not be made consistent.
 
@@ -276,6 +278,7 @@ def calibrate_views(
             **{f"rms_{'fixed_intrinsics' if k == 'fixed' else 'joint'}_px": v[0] for k, v in results.items()},
             "intrinsics": mode,
             "pairs_used": len(left),
+            "pairs": [names[i] for i in keep],
             # RMS over both images of each pair used, in the order of the pairs kept.
             "pair_rms_px": [float(np.sqrt(np.mean(e**2))) for e in per_view],
         },
@@ -346,15 +349,23 @@ def calibrate_stereo(
             f"calibration: board {board} found in both images of {len(det.names)} of {len(left_paths)} pairs, "
             f"need at least {min_pairs}{_legacy_hint(left_paths, board)}"
         )
+    return calibrate_detections(det, board, min_pairs=min_pairs, fix_intrinsics=fix_intrinsics)
+
+
+def calibrate_detections(
+    det: PairDetections, board: BoardSpec, *, min_pairs: int = MIN_PAIRS, fix_intrinsics: bool | None = None
+) -> StereoRig:
+    """The second half of :func:`calibrate_stereo`: calibrate from boards already found by :func:`detect_pairs`.
+
+    Returns the rig with the meta :func:`calibrate_stereo` documents.
+    """
     rig, dropped = calibrate_views(
         det.left, det.right, det.image_size, names=det.names, min_pairs=min_pairs, fix_intrinsics=fix_intrinsics
     )
-    dropped_names = {d.split(": ", 1)[0] for d in dropped}
     meta = {
         "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "board": str(board),
         **rig.meta,
-        "pairs": [n for n in det.names if n not in dropped_names],
         "skipped": det.skipped + dropped,
     }
     return StereoRig(rig.left, rig.right, rig.T_right_left, rig.rms_px, meta)
