@@ -194,8 +194,10 @@ def _grey(image: NDArray[np.uint8]) -> NDArray[np.uint8]:
 def _detect_chessboard(grey: NDArray[np.uint8], spec: ChessboardSpec, method: str) -> NDArray[np.float64] | None:
     size = (spec.cols, spec.rows)
     if method in ("sb", "auto"):
-        # The sector-based detector localises corners better than cornerSubPix on the classic one (0.28 vs
-        # 0.44 px stereo RMS on the OpenCV sample pairs); CALIB_CB_ACCURACY upsamples, NORMALIZE helps dim images.
+        # The sector-based detector fits the camera model better than the classic one + cornerSubPix on the
+        # OpenCV sample pairs (stereo RMS 0.28 vs 0.44 px) and has no outlier pair held out (left-to-right
+        # transfer RMS, leave-one-out: mean 0.34 vs 0.42 px, worst 0.52 vs 1.26 px; medians 0.35 vs 0.30 px).
+        # CALIB_CB_ACCURACY upsamples; NORMALIZE_IMAGE helps dim images.
         ok, corners = cv2.findChessboardCornersSB(
             grey, size, flags=cv2.CALIB_CB_ACCURACY | cv2.CALIB_CB_NORMALIZE_IMAGE
         )
