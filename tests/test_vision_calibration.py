@@ -206,6 +206,16 @@ def test_inconsistent_pair_is_dropped_and_listed(classic):
     assert rig.rms_px < 0.5
 
 
+def test_min_pairs_and_opencv_failures_are_clear_errors(classic):
+    with pytest.raises(InvalidInputError, match="min_pairs must be at least 3"):
+        calibrate_views(classic.left, classic.right, classic.image_size, min_pairs=1)
+    # Three views of a board in which every corner sits at one pixel: OpenCV cannot calibrate that.
+    flat = [BoardView(v.ids, v.object_points, np.full_like(v.image_points, 100.0)) for v in classic.left[:3]]
+    with pytest.raises(DegenerateInputError, match="OpenCV could not calibrate these views") as e:
+        calibrate_views(flat, flat, classic.image_size, min_pairs=3)
+    assert "\n" not in str(e.value)
+
+
 def test_board_not_found_is_skipped_and_too_few_pairs_is_an_error(data_root, tmp_path):
     left, right = _pairs(data_root)
     blank = tmp_path / "blank.png"

@@ -42,7 +42,7 @@ def expand_images(pattern: str, option: str) -> list[Path]:
     help="chessboard:COLSxROWS:SQUARE_M (inner corners) or charuco:COLSxROWS:SQUARE_M:MARKER_M:DICT_NAME[:legacy].",
 )
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True, help="Rig file.")
-@click.option("--min-pairs", default=MIN_PAIRS, show_default=True, type=click.IntRange(1), help="Fewest usable pairs.")
+@click.option("--min-pairs", default=MIN_PAIRS, show_default=True, type=click.IntRange(3), help="Fewest usable pairs.")
 @click.option(
     "--corners",
     type=click.Choice(["auto", "sb", "classic"]),

@@ -214,8 +214,25 @@ def calibrate_views(
     Raises
     ------
     DegenerateInputError
-        If fewer than ``min_pairs`` pairs are usable.
+        If fewer than ``min_pairs`` pairs are usable, or OpenCV's calibration fails on them.
     """
+    if min_pairs < 3:
+        raise InvalidInputError(f"calibration: min_pairs must be at least 3, got {min_pairs}")
+    try:
+        return _calibrate_views(left, right, image_size, names, min_pairs, fix_intrinsics)
+    except cv2.error as exc:
+        msg = str(exc).strip().splitlines()[-1] if str(exc).strip() else "cv2.error"
+        raise DegenerateInputError(f"calibration: OpenCV could not calibrate these views ({msg})") from None
+
+
+def _calibrate_views(
+    left: Sequence[BoardView],
+    right: Sequence[BoardView],
+    image_size: tuple[int, int],
+    names: Sequence[str] | None,
+    min_pairs: int,
+    fix_intrinsics: bool | None,
+) -> tuple[StereoRig, list[str]]:
     names = list(names) if names is not None else [f"pair {i}" for i in range(len(left))]
     if not (len(left) == len(right) == len(names)):
         raise InvalidInputError("calibration: left, right and names must have the same length")
