@@ -74,6 +74,10 @@ def test_needle_moves_with_its_holder(demo):
             rel = se3.inv(tools[tool][sel]) @ demo.T_world_needle[sel]
             assert np.abs(rel - rel[0]).max() < 1e-9, (j, tool)
         assert holder is not None
+    # holder_at names the holder per sample: A through primitives 1-2 and 5, B through 3-4.
+    pb = demo.primitive_bounds[0]
+    mids = 0.5 * (pb[:-1] + pb[1:])
+    assert demo.holder_at(mids) == ["driver_a", "driver_a", "driver_b", "driver_b", "driver_a"]
     # The recorded grasps are those relative poses, and A's grasp changes from cycle to cycle.
     for i in range(N_CYCLES):
         t_c = demo.primitive_bounds[i, 1]

@@ -76,6 +76,17 @@ def test_wall_distance_away_from_slots_is_the_tube():
         assert d == pytest.approx(want, abs=1e-12)
 
 
+def test_wall_distance_has_the_designs_symmetry(rng):
+    # Turning the points by the pairs' spacing, or moving them from one ring to the next, changes nothing.
+    p = np.column_stack(
+        [rng.uniform(-0.013, 0.013, 500), rng.uniform(-0.013, 0.013, 500), rng.uniform(-0.005, 0.005, 500)]
+    )
+    d = wall_distance(DESIGN, p)
+    turn = se3.from_rotvec([0.0, 0.0, 2 * np.pi / 8])
+    np.testing.assert_allclose(wall_distance(DESIGN, se3.transform_points(turn, p)), d, atol=1e-12)
+    np.testing.assert_allclose(wall_distance(DESIGN, p + np.array([0.0, 0.0, 0.015])), d, atol=1e-12)
+
+
 # ---------------------------------------------------------------------------------------------------------
 # Scripted stitches in the mandrel frame (the mandrel at the identity), 200 Hz.
 

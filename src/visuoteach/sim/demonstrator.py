@@ -61,7 +61,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.signal import butter, sosfiltfilt
 from scipy.spatial.transform import Rotation
 
-from visuoteach.demo.events import JawState, ToolEvent
+from visuoteach.demo.events import JawState, ToolEvent, holder_timeline
 from visuoteach.errors import InvalidInputError
 from visuoteach.geometry import se3
 from visuoteach.sim.sewing_check import StitchResult, check_stitches
@@ -216,6 +216,16 @@ class SimulatedDemonstration:
             R = R0 @ Rotation.from_rotvec(s[:, None] * dR).as_matrix()
             out[name] = se3.make(R, (1 - s)[:, None] * T[i, :3, 3] + s[:, None] * T[i + 1, :3, 3])
         return out
+
+    def holder_at(self, t: ArrayLike) -> list[str | None]:
+        """Which driver holds the needle at times ``t`` (s): the one to weld it to in a simulator.
+
+        While both jaws are closed it is the one that held it before (the needle passes when it opens).
+        """
+        timeline = holder_timeline(self.events, self.initial_states, self.initial_holder)
+        change_t = np.array([s[0] for s in timeline[1:]])
+        k = np.searchsorted(change_t, np.atleast_1d(np.asarray(t, dtype=float)), side="right")
+        return [timeline[j][2] for j in k]
 
     def cycle_window(self, i: int) -> tuple[float, float]:
         """Start and end time of cycle ``i`` (s)."""

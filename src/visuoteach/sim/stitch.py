@@ -42,7 +42,8 @@ tilt       best height   clearance       lowest point of the circle
 The binding constraints are the slots' edges: the needle crosses the 1 mm wall at about 38 deg to the
 radial direction, drifting 0.8 mm across the 2 mm slot between the outer and the inner surface, and at the
 optimum the four edges it passes (each slot's outer edge on the far side, inner edge on the near side) are
-equally close, 0.42 mm from the wire's centreline at 0 deg. At 0 deg the
+equally close, 0.42 mm from the wire's centreline at 0 deg; so the tip crosses the wall's mid-surface
+0.2-0.3 mm off the slot's centre line, not on it. At 0 deg the
 drivers' shafts would lie along the mandrel 1.7 mm above its surface, through the mandrel body; the
 default 20 deg lifts them off it for 0.03 mm of clearance (and the centre moves 0.9 mm along the axis to
 keep the crossings at the slots' mid-length).
