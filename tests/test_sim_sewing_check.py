@@ -9,7 +9,7 @@ from scipy.spatial import cKDTree
 from visuoteach.demo.events import ToolEvent
 from visuoteach.errors import InvalidInputError
 from visuoteach.geometry import se3
-from visuoteach.sim.sewing_check import REASONS, StitchResult, check_stitch, wall_distance
+from visuoteach.sim.sewing_check import REASONS, SewingTolerances, StitchResult, check_stitch, wall_distance
 from visuoteach.sim.stitch import solve_stitch_geometry
 from visuoteach.vision.sewing import MandrelDesign, NeedleSpec
 
@@ -182,6 +182,16 @@ def test_needle_driven_into_the_wall_between_slots_collides():
     assert not r.success and r.reason == "collision"
     assert r.min_clearance_m < -0.1e-3
     assert np.isfinite(r.t_entry) and np.isfinite(r.t_exit)  # both slots were hit: only the wall failed
+
+
+def test_contact_tolerance_lets_a_graze_pass():
+    kw = _script(shift_m=(-0.0004, 0.0, 0.0))
+    depth = -check_stitch(**kw).min_clearance_m
+    assert 0 < depth < 0.3e-3
+    assert check_stitch(**kw, tolerances=SewingTolerances(contact_tol_m=depth + 1e-6)).success
+    assert check_stitch(**kw, tolerances=SewingTolerances(contact_tol_m=depth - 1e-6)).reason == "collision"
+    with pytest.raises(InvalidInputError, match="handover_tol_m"):
+        SewingTolerances(handover_tol_m=0.0)
 
 
 def test_tip_back_out_of_the_entry_slot_misses_the_exit():

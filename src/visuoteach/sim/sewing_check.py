@@ -31,8 +31,10 @@ For one stitch (a time window of the trajectory, a target slot pair):
    a centred stitch is centred there; see :mod:`visuoteach.sim.stitch`.)
 2. **missed exit slot**: after the entry, the last outward crossing of the mid-surface before the tip
    first gets ``depth_hysteresis_m`` beyond it (the outer surface) must lie inside the exit slot.
-3. **collision**: the wire (every arc sample, at every trajectory sample while the needle is near the
-   mandrel) must keep at least its radius from the wall material (``min_clearance_m >= 0``).
+3. **collision**: the wire must keep at least its radius from the wall material (``min_clearance_m >=
+   -contact_tol_m``, 0 by default: any touch fails), tested on arc samples ``arc_step_m`` apart, at
+   trajectory samples between which no needle point moves more than about ``arc_step_m``, wherever the
+   needle is near the mandrel.
 4. **handover missed**: at every jaw closing on the needle while another tool holds it (the handovers of
    Table I), the closing jaw's origin must lie within ``handover_tol_m`` of the wire's centreline, on the
    arc at least ``tip_margin_rad`` back from the tip, outside the mandrel, with the wire crossing the jaws
@@ -90,6 +92,8 @@ class SewingTolerances:
     depth_hysteresis_m : float
         How far the tip must go past the outer surface for a crossing to count (guards against a tip
         trembling on the surface).
+    contact_tol_m : float
+        Penetration of the wall tolerated before a touch counts as a collision (0: any touch fails).
     reach_m : float
         Wall distances are exact up to this value (see the module docstring).
     arc_step_m : float
@@ -101,8 +105,14 @@ class SewingTolerances:
     tip_margin_rad: float = 0.15
     jaw_angle_tol_rad: float = float(np.radians(45.0))
     depth_hysteresis_m: float = 0.0005
+    contact_tol_m: float = 0.0
     reach_m: float = 0.001
     arc_step_m: float = 0.0001
+
+    def __post_init__(self) -> None:
+        for name, value in vars(self).items():
+            if not value >= 0 or (name in ("handover_tol_m", "reach_m", "arc_step_m") and value == 0):
+                raise InvalidInputError(f"sewing tolerances: {name} must be positive, got {value}")
 
 
 @dataclass(frozen=True)
@@ -453,7 +463,7 @@ def check_stitch(
         d = wall_distance(design, pts[near], tol.reach_m) - needle.wire_radius_m
         k = np.unravel_index(np.argmin(d), d.shape)
         clearance = float(d[k])
-        if clearance < 0:
+        if clearance < -tol.contact_tol_m:
             t_hit = ts[idx[np.flatnonzero(near)[k[0]]]]
             theta = needle.arc_rad * k[1] / (n_arc - 1)
             return StitchResult(
