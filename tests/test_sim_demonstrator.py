@@ -176,6 +176,15 @@ def test_poses_at_interpolates_the_samples(demo):
     )
 
 
+def test_tool_pose_records_are_the_truth_in_the_camera_frame(demo):
+    T_cam_world = se3.from_rotvec([np.pi, 0.0, 0.0], [0.0, 0.0, 0.3])
+    t = demo.times[[100, 2000]]
+    recs = demo.tool_pose_records(t, T_cam_world)
+    assert [(r.t, r.tool) for r in recs] == [(tq, k) for tq in t for k in ("driver_a", "driver_b", "mandrel")]
+    assert all(r.ok for r in recs)
+    np.testing.assert_allclose(recs[4].T_cam_tool, T_cam_world @ demo.T_world_driver_b[2000], atol=1e-12)
+
+
 def test_seeded_runs_are_identical():
     M = np.eye(4)
     cfg = DemonstratorConfig(rate_hz=100.0)

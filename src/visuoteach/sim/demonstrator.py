@@ -66,6 +66,7 @@ from visuoteach.errors import InvalidInputError
 from visuoteach.geometry import se3
 from visuoteach.sim.sewing_check import StitchResult, check_stitches
 from visuoteach.sim.stitch import DEFAULT_TILT_RAD, StitchGeometry, solve_stitch_geometry
+from visuoteach.vision.records import ToolPose
 from visuoteach.vision.sewing import MandrelDesign, NeedleSpec
 
 __all__ = [
@@ -216,6 +217,20 @@ class SimulatedDemonstration:
             R = R0 @ Rotation.from_rotvec(s[:, None] * dR).as_matrix()
             out[name] = se3.make(R, (1 - s)[:, None] * T[i, :3, 3] + s[:, None] * T[i + 1, :3, 3])
         return out
+
+    def tool_pose_records(self, t: ArrayLike, T_cam_world: NDArray[np.float64] | None = None) -> list[ToolPose]:
+        """Perfect-tracking records: the tools of the tool file (``driver_a``, ``driver_b``, ``mandrel``) at
+        times ``t`` (s) in the camera frame, as the vision pipeline's :class:`ToolPose` (status
+        ``"detected"``, no covariance). For learning from the ground truth without rendering.
+        """
+        T_cw = np.eye(4) if T_cam_world is None else se3.as_pose(T_cam_world, "T_cam_world")
+        q = np.atleast_1d(np.asarray(t, dtype=float))
+        P = self.poses_at(q)
+        return [
+            ToolPose(float(tq), tool, T_cw @ P[tool][k], "detected")
+            for k, tq in enumerate(q)
+            for tool in (DRIVER_A, DRIVER_B, "mandrel")
+        ]
 
     def holder_at(self, t: ArrayLike) -> list[str | None]:
         """Which driver holds the needle at times ``t`` (s): the one to weld it to in a simulator.
