@@ -116,6 +116,16 @@ def test_drivers_shafts_stay_off_the_mandrel(demo):
         assert gap[:, behind >= 0.02].min() > 6e-3, tool
 
 
+def test_moves_between_far_pairs_go_around_a_fixed_mandrel():
+    # Opposite sides and another ring, the mandrel not turning: the person walks the needle around it.
+    d = demonstrate(DESIGN, NEEDLE, 3, np.eye(4), seed=11, pairs=[0, 4, 12], config=CFG)
+    assert all(r.success for r in d.check())
+    for T in d.tool_poses.values():
+        jaw = T[:, :3, 3]
+        inside = (np.hypot(jaw[:, 0], jaw[:, 1]) < DESIGN.outer_radius_m) & (np.abs(jaw[:, 2]) < DESIGN.length_m / 2)
+        assert not inside.any()
+
+
 def _stitch_frame_tip(demo, i, t):
     """The needle tip in cycle i's stitch frame at times t, shape (len(t), 3)."""
     P = demo.poses_at(t)

@@ -43,6 +43,8 @@ The person
   needle (applied about the needle's centre) and on a free hand; the hands are braced (``braced_factor``)
   while the needle is in the mandrel and while one hand closes on the needle the other holds. A free
   hand's tremor ramps in after it lets go, so poses stay continuous.
+- Between stitches the needle and the free hand go around the mandrel's axis (the pairs may sit anywhere
+  on it, the mandrel turned or not), never through it.
 - Timing: every segment's duration is scaled by a log-normal factor (``timing_sigma``).
 - Grasps: A holds the needle at an arc angle and tilt about the wire that differ per cycle
   (``grasp_angle_sigma_rad``, ``grasp_tilt_sigma_rad``); the grasp actually recorded is the relative pose
@@ -365,6 +367,26 @@ class _Track:
         b = _bump(tau, shape)[:, None]
         self.T[i] = _perturb(T, b * dev[0], b * dev[1])
 
+    def around(self, t0, t1, M_track, M0, M1, T0, T1, turn_rad: float, dev, shape: str = "mid") -> None:
+        """A move between poses given in the world that winds ``turn_rad`` about the mandrel's axis.
+
+        ``T0`` is taken relative to the mandrel pose ``M0`` and ``T1`` to ``M1``; the relative pose is
+        interpolated after turning ``T1`` back by ``turn_rad`` about the axis (so both ends sit at the same
+        angle around it), then turned by ``s * turn_rad`` and carried by the mandrel's own motion
+        (``M_track``, already filled). The path keeps its distance from the axis: it goes around the
+        mandrel, never through it.
+        """
+        i = self.idx(t0, t1)
+        tau = (self.times[i] - t0) / (t1 - t0)
+        s = _minjerk(tau)
+        X0 = se3.inv(M0) @ T0
+        X1 = se3.from_rotvec([0.0, 0.0, -turn_rad]) @ se3.inv(M1) @ T1
+        X = se3.interpolate(X0, X1, s)
+        X = se3.from_rotvec(np.outer(s * turn_rad, [0.0, 0.0, 1.0])) @ X
+        T = M_track[i] @ X
+        b = _bump(tau, shape)[:, None]
+        self.T[i] = _perturb(T, b * dev[0], b * dev[1])
+
     def arc(self, t0, t1, T_world_stitch, geo: StitchGeometry, phi0: float, phi1: float, dev) -> None:
         """The needle turning on its circle from drive angle ``phi0`` to ``phi1`` (minimum jerk)."""
         i = self.idx(t0, t1)
@@ -487,6 +509,9 @@ def demonstrate(
 
     W_stitch = np.stack([M[i] @ design.T_mandrel_stitch(int(k)) for i, k in enumerate(pairs_arr)])
     R_ws = W_stitch[:, :3, :3]
+    # Where each stitch sits around the mandrel's axis: moves between stitches go around it, not through.
+    normals = np.stack([design.T_mandrel_stitch(int(k))[:3, 2] for k in pairs_arr])
+    pair_angle = np.arctan2(normals[:, 1], normals[:, 0])
 
     def in_stitch(i: int, offset_m) -> NDArray[np.float64]:
         return se3.make(None, R_ws[i] @ np.asarray(offset_m))  # a world translation along stitch axes
@@ -577,10 +602,12 @@ def demonstrate(
             W_stitch[nxt] @ se3.make(None, cfg.start_offset_m) @ N_phi0, cfg.endpoint_m, cfg.endpoint_rad
         )
         t_ret = g + du["ret"]
-        needle_nom.move(g, t_ret, N_hand, N_start_next, person.vec_above(cfg.via_m, cfg.via_rad, up))
-        needle_nom.hold(t_ret, end if i < n_cycles - 1 else np.inf, N_start_next)
         mandrel.move(g, t_ret, M[i], M[nxt])
         mandrel.hold(t_ret, end if i < n_cycles - 1 else np.inf, M[nxt])
+        turn = float(np.angle(np.exp(1j * (pair_angle[nxt] - pair_angle[i]))))
+        dev = person.vec_above(cfg.via_m, cfg.via_rad, up)
+        needle_nom.around(g, t_ret, mandrel.T, M[i], M[nxt], N_hand, N_start_next, turn, dev)
+        needle_nom.hold(t_ret, end if i < n_cycles - 1 else np.inf, N_start_next)
         B_rest_next = person.noisy(
             W_stitch[nxt]
             @ se3.make(None, cfg.b_rest_offset_m)
@@ -638,7 +665,9 @@ def demonstrate(
         events.append(ToolEvent(float(times[jg]), DRIVER_B, "open"))
         B_open = T_N[jg - 1] @ se3.inv(G_b[i])
         t_br = g + 0.8 * du["ret"]
-        free[DRIVER_B].move(g, t_br, B_open, B_rest_next, person.vec_above(cfg.via_m, cfg.via_rad, up), "late")
+        jb = min(int(np.searchsorted(times, t_br)), n - 1)
+        dev = person.vec_above(cfg.via_m, cfg.via_rad, up)
+        free[DRIVER_B].around(g, t_br, mandrel.T, M[i], mandrel.T[jb], B_open, B_rest_next, turn, dev, "late")
         free[DRIVER_B].hold(t_br, np.inf, B_rest_next)
         G_a_cur = G_a_re[i]
         t_stop = end if i < n_cycles - 1 else np.inf
