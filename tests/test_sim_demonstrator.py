@@ -74,6 +74,10 @@ def test_needle_moves_with_its_holder(demo):
             rel = se3.inv(tools[tool][sel]) @ demo.T_world_needle[sel]
             assert np.abs(rel - rel[0]).max() < 1e-9, (j, tool)
         assert holder is not None
+    # holder_at names the holder per sample: A through primitives 1-2 and 5, B through 3-4.
+    pb = demo.primitive_bounds[0]
+    mids = 0.5 * (pb[:-1] + pb[1:])
+    assert demo.holder_at(mids) == ["driver_a", "driver_a", "driver_b", "driver_b", "driver_a"]
     # The recorded grasps are those relative poses, and A's grasp changes from cycle to cycle.
     for i in range(N_CYCLES):
         t_c = demo.primitive_bounds[i, 1]
@@ -110,6 +114,16 @@ def test_drivers_shafts_stay_off_the_mandrel(demo):
         assert gap[:, behind < 0.005].min() > 0.5e-3, tool  # jaws: clear of the surface
         assert gap[:, behind >= 0.005].min() > 2e-3, tool
         assert gap[:, behind >= 0.02].min() > 6e-3, tool
+
+
+def test_moves_between_far_pairs_go_around_a_fixed_mandrel():
+    # Opposite sides and another ring, the mandrel not turning: the person walks the needle around it.
+    d = demonstrate(DESIGN, NEEDLE, 3, np.eye(4), seed=11, pairs=[0, 4, 12], config=CFG)
+    assert all(r.success for r in d.check())
+    for T in d.tool_poses.values():
+        jaw = T[:, :3, 3]
+        inside = (np.hypot(jaw[:, 0], jaw[:, 1]) < DESIGN.outer_radius_m) & (np.abs(jaw[:, 2]) < DESIGN.length_m / 2)
+        assert not inside.any()
 
 
 def _stitch_frame_tip(demo, i, t):
@@ -170,6 +184,15 @@ def test_poses_at_interpolates_the_samples(demo):
     np.testing.assert_allclose(
         mid[:3, 3], 0.5 * (demo.T_world_driver_a[j, :3, 3] + demo.T_world_driver_a[j + 1, :3, 3])
     )
+
+
+def test_tool_pose_records_are_the_truth_in_the_camera_frame(demo):
+    T_cam_world = se3.from_rotvec([np.pi, 0.0, 0.0], [0.0, 0.0, 0.3])
+    t = demo.times[[100, 2000]]
+    recs = demo.tool_pose_records(t, T_cam_world)
+    assert [(r.t, r.tool) for r in recs] == [(tq, k) for tq in t for k in ("driver_a", "driver_b", "mandrel")]
+    assert all(r.ok for r in recs)
+    np.testing.assert_allclose(recs[4].T_cam_tool, T_cam_world @ demo.T_world_driver_b[2000], atol=1e-12)
 
 
 def test_seeded_runs_are_identical():
