@@ -12,6 +12,7 @@ from visuoteach.errors import InvalidInputError
 from visuoteach.geometry import se3
 
 DT = 1e-3
+R_CAM = noise_from_mm_rad(0.04, 1e-6)  # the fake camera's noise: 0.2 mm, 1 mrad
 
 
 def _scene(seed=1, shift_m=(0.15, 0.05, -0.05), **cell_kwargs):
@@ -24,13 +25,15 @@ def _scene(seed=1, shift_m=(0.15, 0.05, -0.05), **cell_kwargs):
     return cell, arm, reg.T_cam_base, T_cam_frame
 
 
-def _loop(cell, arm, T_cam_base, T_cam_frame, ref, duration_s, *, servo=True, limits=None, approach=True):
+def _loop(
+    cell, arm, T_cam_base, T_cam_frame, ref, duration_s, *, servo=True, limits=None, approach=True, Q=None, R=R_CAM
+):
     """Run the look-and-move loop; returns times, true and target tool poses (cam), commands, and the servo."""
     T_ee_tool = arm.T_ee_tool
     # Start at the reference's first pose as the robot believes it (an approach move, open loop).
     if approach:
         arm.command_flange(se3.inv(T_cam_base) @ T_cam_frame @ ref(0.0) @ se3.inv(T_ee_tool))
-    kf = DualRateKalman(R=noise_from_mm_rad(0.04, 1e-6))
+    kf = DualRateKalman(Q, R)
     pbvs = PBVS(T_ee_tool, limits)
     t0 = cell.now()
     T_bt = arm.state().T_base_ee @ T_ee_tool

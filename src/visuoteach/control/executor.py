@@ -276,6 +276,7 @@ class Executor:
         self._jaw_events: list[tuple[float, str, str]] = []
         self._started = False
         self._k_prim = 0
+        self._t_tick = -math.inf
 
     # -- public ------------------------------------------------------------------------------------
     def run(
@@ -393,6 +394,7 @@ class Executor:
             r.last_fresh = t
             r.p_prev = r.T_bt[:3, 3].copy()
         self._started = True
+        self._t_tick = t
 
     def _jaws(self, prim: PrimitiveReference, which: str, plan, state) -> None:
         cmds = [(tr.robot, getattr(tr, which)) for tr in prim.tracks if getattr(tr, which) is not None]
@@ -418,8 +420,7 @@ class Executor:
         for p in plan.values():
             p["T_hold"] = None
         while True:
-            t = self.clock.now() + self.dt
-            self.clock.sleep_until(t)
+            t = self._next_tick()
             self._sense(t)
             if self.servo:
                 self._watchdog(t, plan, ph, state)
@@ -511,6 +512,16 @@ class Executor:
                 f"servo error {e_m * 1e3:.1f} mm, {(e_m - e_min) * 1e3:.1f} mm above its minimum for {t - since:.2f} s",
             )  # fmt: skip
 
+    def _next_tick(self) -> float:
+        """Wait for the next tick of a fixed schedule (re-synchronised after an overrun); returns its time."""
+        t = self._t_tick + self.dt
+        now = self.clock.now()
+        if now > t + self.dt:  # overran by more than a tick: start the schedule again from now
+            t = now
+        self.clock.sleep_until(t)
+        self._t_tick = t
+        return t
+
     def _sense(self, t: float) -> None:
         sf = self.safety
         for r in self.robots.values():
@@ -535,7 +546,7 @@ class Executor:
                         f"robot {r.name}: tool moving at {v:.3f} m/s, limit {sf.max_tool_speed_m_s} m/s",
                     )  # fmt: skip
             r.p_prev = p.copy()
-            r.kf.predict(t, r.T_bt)
+            r.kf.predict(max(st.t, r.kf.t), r.T_bt)  # the reading's own time, shared with the cameras
         for pose in self.poll():
             r = self._by_tool.get(pose.tool)
             if r is not None and self.servo and pose.ok and r.kf.update_tool_pose(pose):
