@@ -1,9 +1,10 @@
 """Position-based visual servoing, look-and-move, as the paper runs it (Huang et al. 2017, Sec. IV-C).
 
 The reference is a series of target poses in a task frame (e.g. the sewing slot: ``T_slot_tool*``; for a
-grasped object, ``T_slot_needle*`` with :func:`target_tool_poses` and the grasp ``T_tool_needle``). Each
-robot tick, with the filtered tool pose ``T_cam_tool`` and the task frame's pose ``T_cam_frame``, the
-error is ``T_tool_tool* = inv(T_cam_tool) @ T_cam_frame @ T_frame_tool*`` in the tool frame; the tool's
+grasped object, ``T_slot_needle*`` with :func:`target_tool_poses` and the grasp ``T_tool_needle``), so one
+learned motion serves every slot. Each robot tick, with the filtered tool pose ``T_cam_tool`` and the
+target ``T_cam_tool* = T_cam_frame @ T_frame_tool*`` (the task frame's pose from vision and the design
+file), the error is ``T_tool_tool* = inv(T_cam_tool) @ T_cam_tool*`` in the tool frame; the tool's
 velocity (tool frame) is the classic decoupled PBVS law (Chaumette and Hutchinson 2006)
 
     v = gain * t_err + R_err v_ref,    omega = gain * theta_u_err + R_err omega_ref,
