@@ -77,10 +77,13 @@ def rot_log_rows(r: list[list[float]]) -> tuple[float, float, float]:
 
 
 def pose_inv(T: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Inverse of one rigid transform, shape (4, 4) (``R^T``, ``-R^T t``)."""
-    out = np.empty((4, 4))
-    Rt = T[:3, :3].T
-    out[:3, :3] = Rt
-    out[:3, 3] = -(Rt @ T[:3, 3])
-    out[3] = (0.0, 0.0, 0.0, 1.0)
-    return out
+    """Inverse of one rigid transform, shape (4, 4) (``R^T``, ``-R^T t``), written out in floats."""
+    (a, b, c, x), (d, e, f, y), (g, h, i, z), _ = T.tolist()
+    return np.array(
+        [
+            [a, d, g, -(a * x + d * y + g * z)],
+            [b, e, h, -(b * x + e * y + h * z)],
+            [c, f, i, -(c * x + f * y + i * z)],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    )
