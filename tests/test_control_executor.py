@@ -97,6 +97,10 @@ def test_two_robots_primitives_jaws_and_synchronisation():
     assert o1.settled and o2.settled
     assert o1.final_error_m["A"] < 0.5e-3 and np.isnan(o1.final_error_m["B"])
     assert o1.n_frames["A"] > 30
+    # The fused vision poses are kept with the kinematic pose at their capture times.
+    m = res.measurements["A"]
+    assert len(m.t) == o1.n_frames["A"] + o2.n_frames["A"]
+    np.testing.assert_array_less(se3.translation_distance(cell.T_cam_base["A"] @ m.T_base_tool, m.T_cam_tool), 8e-3)
     # Jaws: B closes at the start of "reach", A closes at its end, B opens at the end of "pass".
     assert [(r, j) for _, r, j in res.jaw_events] == [("B", "closed"), ("A", "closed"), ("B", "open")]
     assert cell.arms["A"].jaw_closed and not cell.arms["B"].jaw_closed

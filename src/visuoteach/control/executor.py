@@ -48,6 +48,7 @@ __all__ = [
     "ABORT_REASONS",
     "ExecutionResult",
     "Executor",
+    "Measurements",
     "PrimitiveOutcome",
     "SafetyConfig",
     "Trace",
@@ -172,12 +173,34 @@ class Trace:
 
 
 @dataclass(frozen=True)
+class Measurements:
+    """The vision poses one robot's filter fused, with the robot's kinematic tool pose at each capture.
+
+    Attributes
+    ----------
+    t : ndarray, shape (m,)
+        Capture times (s).
+    T_cam_tool : ndarray, shape (m, 4, 4)
+        Vision's tool poses.
+    T_base_tool : ndarray, shape (m, 4, 4)
+        The robot's kinematic tool pose at the capture times (from the filter's history): with
+        ``T_cam_tool``, the input of :func:`~visuoteach.control.noise.estimate_filter_noise`.
+    """
+
+    t: NDArray[np.float64]
+    T_cam_tool: NDArray[np.float64]
+    T_base_tool: NDArray[np.float64]
+
+
+@dataclass(frozen=True)
 class ExecutionResult:
-    """Outcome of :meth:`Executor.run`: per primitive outcomes, per robot traces, jaw commands issued."""
+    """Outcome of :meth:`Executor.run`: per primitive outcomes, per robot traces and fused vision poses,
+    and the jaw commands issued as ``(t, robot, "open" | "closed")``."""
 
     outcomes: tuple[PrimitiveOutcome, ...]
     traces: dict[str, Trace]
     jaw_events: tuple[tuple[float, str, str], ...]
+    measurements: dict[str, Measurements] = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
@@ -206,6 +229,7 @@ class _Robot:
         self.last_fresh = -math.inf
         self.n_frames = 0
         self.log: list[tuple] = []
+        self.meas: list[tuple] = []
 
 
 class Executor:
@@ -312,7 +336,7 @@ class Executor:
                 on_primitive(out)
             if not out.ok and stop_on_abort:
                 break
-        return ExecutionResult(tuple(outcomes), self.traces(), tuple(self._jaw_events))
+        return ExecutionResult(tuple(outcomes), self.traces(), tuple(self._jaw_events), self.measurements())
 
     def traces(self) -> dict[str, Trace]:
         """Per robot, everything logged so far."""
@@ -324,6 +348,17 @@ class Executor:
                 continue
             t, Tb, Tc, Tg, k = zip(*r.log, strict=True)
             out[name] = Trace(np.array(t), np.stack(Tb), np.stack(Tc), np.stack(Tg), np.array(k, dtype=np.int64))
+        return out
+
+    def measurements(self) -> dict[str, Measurements]:
+        """Per robot, the vision poses fused so far."""
+        out = {}
+        for name, r in self.robots.items():
+            if r.meas:
+                t, Tc, Tb = zip(*r.meas, strict=True)
+                out[name] = Measurements(np.array(t), np.stack(Tc), np.stack(Tb))
+            else:
+                out[name] = Measurements(np.empty(0), np.empty((0, 4, 4)), np.empty((0, 4, 4)))
         return out
 
     def run_primitive(
@@ -552,6 +587,7 @@ class Executor:
             if r is not None and self.servo and pose.ok and r.kf.update_tool_pose(pose):
                 r.last_fresh = t
                 r.n_frames += 1
+                r.meas.append((pose.t, pose.T_cam_tool, r.kf.robot_pose_at(pose.t)))
 
     def _command(self, r: _Robot, T_base_ee: NDArray[np.float64]) -> None:
         box = self.safety.workspace_m.get(r.name)
