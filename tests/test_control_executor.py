@@ -7,6 +7,7 @@ import pytest
 
 from control_fakes import FakeCamera, make_cell
 from visuoteach.control import noise_from_mm_rad
+from visuoteach.control.driver import UnreachableError
 from visuoteach.control.executor import ABORT_REASONS, Executor, SafetyConfig, reproduce
 from visuoteach.control.pbvs import ServoLimits
 from visuoteach.control.reference import PrimitiveReference, TaskReference, ToolTrack, time_warp
@@ -263,3 +264,22 @@ def test_missing_frame_or_grasp_is_a_clear_error():
         ex.run(TaskReference((PrimitiveReference("p", (ToolTrack("A", t, T, frame="slot"),)),)))
     with pytest.raises(InvalidInputError, match="grasp"):
         ex.run(TaskReference((PrimitiveReference("p", (ToolTrack("A", t, T, target="needle"),)),)))
+
+
+def test_unreachable_command_aborts():
+    """A driver whose inverse kinematics gives up beyond 1 cm (a reach limit, scripted)."""
+    cell = _cell(11)
+    arm = cell.arms["A"]
+    x0 = arm.q[0]
+    ik = arm.inverse_kinematics
+
+    def limited_ik(T_base_ee):
+        q = ik(T_base_ee)
+        if q[0] > x0 + 0.01:
+            raise UnreachableError(f"robot {arm.name}: out of reach")
+        return q
+
+    arm.inverse_kinematics = limited_ik
+    t, T = _line(2.0, 0.05, direction=_base_x_in_slot(cell))
+    o = _fault_run(cell, PrimitiveReference("p", (ToolTrack("A", t, T, frame="slot"),))).outcomes[0]
+    assert (o.reason, o.robot) == ("unreachable", "A") and "out of reach" in o.detail
