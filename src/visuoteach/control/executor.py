@@ -48,6 +48,7 @@ __all__ = [
     "ABORT_REASONS",
     "ExecutionResult",
     "Executor",
+    "Measurements",
     "PrimitiveOutcome",
     "SafetyConfig",
     "Trace",
@@ -172,12 +173,34 @@ class Trace:
 
 
 @dataclass(frozen=True)
+class Measurements:
+    """The vision poses one robot's filter fused, with the robot's kinematic tool pose at each capture.
+
+    Attributes
+    ----------
+    t : ndarray, shape (m,)
+        Capture times (s).
+    T_cam_tool : ndarray, shape (m, 4, 4)
+        Vision's tool poses.
+    T_base_tool : ndarray, shape (m, 4, 4)
+        The robot's kinematic tool pose at the capture times (from the filter's history): with
+        ``T_cam_tool``, the input of :func:`~visuoteach.control.noise.estimate_filter_noise`.
+    """
+
+    t: NDArray[np.float64]
+    T_cam_tool: NDArray[np.float64]
+    T_base_tool: NDArray[np.float64]
+
+
+@dataclass(frozen=True)
 class ExecutionResult:
-    """Outcome of :meth:`Executor.run`: per primitive outcomes, per robot traces, jaw commands issued."""
+    """Outcome of :meth:`Executor.run`: per primitive outcomes, per robot traces and fused vision poses,
+    and the jaw commands issued as ``(t, robot, "open" | "closed")``."""
 
     outcomes: tuple[PrimitiveOutcome, ...]
     traces: dict[str, Trace]
     jaw_events: tuple[tuple[float, str, str], ...]
+    measurements: dict[str, Measurements] = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
@@ -206,6 +229,7 @@ class _Robot:
         self.last_fresh = -math.inf
         self.n_frames = 0
         self.log: list[tuple] = []
+        self.meas: list[tuple] = []
 
 
 class Executor:
@@ -276,6 +300,7 @@ class Executor:
         self._jaw_events: list[tuple[float, str, str]] = []
         self._started = False
         self._k_prim = 0
+        self._t_tick = -math.inf
 
     # -- public ------------------------------------------------------------------------------------
     def run(
@@ -311,7 +336,7 @@ class Executor:
                 on_primitive(out)
             if not out.ok and stop_on_abort:
                 break
-        return ExecutionResult(tuple(outcomes), self.traces(), tuple(self._jaw_events))
+        return ExecutionResult(tuple(outcomes), self.traces(), tuple(self._jaw_events), self.measurements())
 
     def traces(self) -> dict[str, Trace]:
         """Per robot, everything logged so far."""
@@ -323,6 +348,17 @@ class Executor:
                 continue
             t, Tb, Tc, Tg, k = zip(*r.log, strict=True)
             out[name] = Trace(np.array(t), np.stack(Tb), np.stack(Tc), np.stack(Tg), np.array(k, dtype=np.int64))
+        return out
+
+    def measurements(self) -> dict[str, Measurements]:
+        """Per robot, the vision poses fused so far."""
+        out = {}
+        for name, r in self.robots.items():
+            if r.meas:
+                t, Tc, Tb = zip(*r.meas, strict=True)
+                out[name] = Measurements(np.array(t), np.stack(Tc), np.stack(Tb))
+            else:
+                out[name] = Measurements(np.empty(0), np.empty((0, 4, 4)), np.empty((0, 4, 4)))
         return out
 
     def run_primitive(
@@ -393,6 +429,7 @@ class Executor:
             r.last_fresh = t
             r.p_prev = r.T_bt[:3, 3].copy()
         self._started = True
+        self._t_tick = t
 
     def _jaws(self, prim: PrimitiveReference, which: str, plan, state) -> None:
         cmds = [(tr.robot, getattr(tr, which)) for tr in prim.tracks if getattr(tr, which) is not None]
@@ -418,8 +455,7 @@ class Executor:
         for p in plan.values():
             p["T_hold"] = None
         while True:
-            t = self.clock.now() + self.dt
-            self.clock.sleep_until(t)
+            t = self._next_tick()
             self._sense(t)
             if self.servo:
                 self._watchdog(t, plan, ph, state)
@@ -511,6 +547,16 @@ class Executor:
                 f"servo error {e_m * 1e3:.1f} mm, {(e_m - e_min) * 1e3:.1f} mm above its minimum for {t - since:.2f} s",
             )  # fmt: skip
 
+    def _next_tick(self) -> float:
+        """Wait for the next tick of a fixed schedule (re-synchronised after an overrun); returns its time."""
+        t = self._t_tick + self.dt
+        now = self.clock.now()
+        if now > t + self.dt:  # overran by more than a tick: start the schedule again from now
+            t = now
+        self.clock.sleep_until(t)
+        self._t_tick = t
+        return t
+
     def _sense(self, t: float) -> None:
         sf = self.safety
         for r in self.robots.values():
@@ -535,12 +581,13 @@ class Executor:
                         f"robot {r.name}: tool moving at {v:.3f} m/s, limit {sf.max_tool_speed_m_s} m/s",
                     )  # fmt: skip
             r.p_prev = p.copy()
-            r.kf.predict(t, r.T_bt)
+            r.kf.predict(max(st.t, r.kf.t), r.T_bt)  # the reading's own time, shared with the cameras
         for pose in self.poll():
             r = self._by_tool.get(pose.tool)
             if r is not None and self.servo and pose.ok and r.kf.update_tool_pose(pose):
                 r.last_fresh = t
                 r.n_frames += 1
+                r.meas.append((pose.t, pose.T_cam_tool, r.kf.robot_pose_at(pose.t)))
 
     def _command(self, r: _Robot, T_base_ee: NDArray[np.float64]) -> None:
         box = self.safety.workspace_m.get(r.name)
