@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from visuoteach.control.executor import Executor
 from visuoteach.control.reference import PrimitiveReference, TaskReference, ToolTrack
 from visuoteach.errors import InvalidInputError
-from visuoteach.experiments.session import Session, VisionSource
+from visuoteach.experiments.session import Session, VisionSource, register_robots
 from visuoteach.geometry import se3
 from visuoteach.sim import demonstrate
 from visuoteach.sim.layout import T_WORLD_MANDREL
@@ -53,6 +53,12 @@ class TrajectoryConfig:
         Sampling-rate ratios of the speed sweep (1 = demonstration speed, 2 = twice as fast).
     sweep_servo_only : bool
         Run the sweep with servoing only (the open loop's error does not depend on speed).
+    task_registration : bool
+        After the trials under the session's registration (done around the arm's home pose), register
+        the arm again around the trajectory's start (in the task region) and run the trials again: the
+        open loop's error depends on where the robot was registered, the servo's should not.
+    registration_poses : int
+        Poses of that second registration.
     arm, tool : str
         The robot and its tool.
     demo_seed : int
@@ -64,6 +70,8 @@ class TrajectoryConfig:
     trials: int = 5
     speeds: tuple[float, ...] = (0.5, 1.0, 2.0, 3.0)
     sweep_servo_only: bool = True
+    task_registration: bool = True
+    registration_poses: int = 16
     arm: str = "A"
     tool: str = "driver_a"
     demo_seed: int = 0
@@ -81,6 +89,9 @@ class TrialResult:
     Attributes
     ----------
     servo : bool
+    registration : str
+        Where the robot was registered: ``"home"`` (around its home pose) or ``"task"`` (around the
+        trajectory's start).
     speed : float
         Sampling-rate ratio.
     translation_error_m, rotation_error_rad : float
@@ -95,6 +106,7 @@ class TrialResult:
     """
 
     servo: bool
+    registration: str
     speed: float
     translation_error_m: float
     rotation_error_rad: float
@@ -114,9 +126,9 @@ class TrajectoryResult:
     T_cam_reference: NDArray[np.float64]
     executed: dict[str, NDArray[np.float64]] = field(default_factory=dict)
 
-    def mean(self, servo: bool, what: str = "translation_error_m") -> float:
+    def mean(self, servo: bool, registration: str = "task", what: str = "translation_error_m") -> float:
         """Mean of a figure over the demonstration-speed trials with or without servoing."""
-        vals = [getattr(t, what) for t in self.trials if t.servo == servo]
+        vals = [getattr(t, what) for t in self.trials if t.servo == servo and t.registration == registration]
         return float(np.mean(vals)) if vals else float("nan")
 
 
@@ -194,7 +206,7 @@ def run_trajectory_trials(
     cell.add_hook(lambda t: truth.append(cell.pose(cfg.tool)))
     robot = session.robots[cfg.arm]
 
-    def run(servo: bool, speed: float) -> tuple[TrialResult, NDArray[np.float64]]:
+    def run(servo: bool, speed: float, registration: str) -> tuple[TrialResult, NDArray[np.float64]]:
         ex = Executor(
             {cfg.arm: robot},
             session.clock,
@@ -219,20 +231,40 @@ def run_trajectory_trials(
         et, er, emax = dtw_errors(T_cam_reference, T_exec)
         out = res.outcomes[0]
         dur = (win.stop - win.start) * 1e-3
-        return TrialResult(servo, speed, et, er, emax, dur, out.ok, out.reason), T_exec
+        return TrialResult(servo, registration, speed, et, er, emax, dur, out.ok, out.reason), T_exec
+
+    def say(text: str) -> None:
+        if progress is not None:
+            progress(text)
 
     trials, executed = [], {}
-    for k in range(cfg.trials):
-        for servo in (True, False):
-            if progress is not None:
-                progress(f"trial {k + 1}/{cfg.trials} {'with' if servo else 'without'} servoing")
-            tr, T_exec = run(servo, 1.0)
-            trials.append(tr)
-            executed.setdefault("servo" if servo else "open loop", T_exec)
+    registrations = ["home", "task"] if cfg.task_registration else ["home"]
+    for registration in registrations:
+        if registration == "task":
+            say("registering in the task region")
+            _move_to(session, source, cfg, frame_mandrel() @ T_mandrel_tool[0])
+            register_robots(session, source, [cfg.arm], n_poses=cfg.registration_poses, seed=cfg.demo_seed + 17)
+            session.clock.sleep_until(session.clock.now() + 1.0)
+            source.poll()
+        for k in range(cfg.trials):
+            for servo in (True, False):
+                say(
+                    f"{registration} registration: trial {k + 1}/{cfg.trials} {'with' if servo else 'without'} servoing"
+                )
+                tr, T_exec = run(servo, 1.0, registration)
+                trials.append(tr)
+                executed.setdefault(f"{'servo' if servo else 'open loop'}, {registration} registration", T_exec)
     sweep = []
     for speed in cfg.speeds:
         for servo in (True,) if cfg.sweep_servo_only else (True, False):
-            if progress is not None:
-                progress(f"speed x{speed:g} {'with' if servo else 'without'} servoing")
-            sweep.append(run(servo, speed)[0])
+            say(f"speed x{speed:g} {'with' if servo else 'without'} servoing")
+            sweep.append(run(servo, speed, registrations[-1])[0])
     return TrajectoryResult(tuple(trials), tuple(sweep), float(t_ref[-1]), T_cam_reference, executed)
+
+
+def _move_to(session: Session, source: VisionSource, cfg: TrajectoryConfig, T_cam_tool: NDArray[np.float64]) -> None:
+    """Bring the arm's tool to a camera-frame pose open loop (through the registration) and let it settle."""
+    robot = session.robots[cfg.arm]
+    robot.command_flange(se3.inv(session.T_cam_base(cfg.arm)) @ T_cam_tool @ se3.inv(robot.T_ee_tool))
+    session.clock.sleep_until(session.clock.now() + 2.0)
+    source.poll()
