@@ -158,3 +158,23 @@ def test_a_new_cell_has_the_needle_in_driver_a():
     # The grasp point of the arc lies between the jaw tips (the tool origin).
     grasp = se3.transform_points(expected, fresh.needle.points(theta=np.array([fresh.needle.grasp_angle_rad])))[0]
     np.testing.assert_allclose(grasp, fresh.pose("driver_a")[:3, 3], atol=1e-12)
+
+
+def test_opening_the_holder_hands_the_needle_to_the_other_closed_driver():
+    c = build_cell(sewing_cell("demonstration"))
+    assert c.jaw_closed("driver_a") and c.jaw_closed("driver_b") and c.needle_holder == "driver_a"
+    T = c.pose("needle")
+    c.schedule_jaws([ToolEvent(c.t + 0.01, "driver_a", "open")])
+    c.advance_to(c.t + 0.02)
+    assert c.needle_holder == "driver_b"
+    np.testing.assert_allclose(c.pose("needle"), T, atol=1e-12)
+    c.set_jaw("driver_b", closed=False)  # no closed driver left: released where it is
+    assert c.needle_holder is None
+    # Driver A closes away from the needle: nothing happens; at the needle: it grasps it.
+    c.set_pose("driver_a", c.pose("driver_a") @ se3.make(t=[0.0, 0.05, 0.0]))
+    c.set_jaw("driver_a", closed=True)
+    assert c.needle_holder is None
+    c.set_jaw("driver_a", closed=False)
+    c.set_pose("driver_a", c.pose("needle") @ se3.inv(c.needle.T_tool_needle(0.8)))
+    c.set_jaw("driver_a", closed=True)
+    assert c.needle_holder == "driver_a"

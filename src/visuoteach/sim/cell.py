@@ -44,6 +44,7 @@ DT_S = 0.001  # the control and physics tick: 1 kHz
 ANGLE_PER_LENGTH = 1.0
 JAW_OPEN_RAD = 0.35
 JAW_SPEED_RAD_S = 3.5  # a motorised driver opens or closes in 0.1 s
+GRASP_REACH_M = 0.0015  # closing jaws catch a free needle whose wire passes this close to the jaw tips
 GROUP_SCENE, GROUP_BOARD = 0, 3
 _HIDDEN = np.array([0.0, 0.0, -10.0])  # where the calibration board waits, under the floor
 
@@ -146,6 +147,9 @@ class Cell:
         self._q_lo = np.concatenate([arms[n].truth.limits[:, 0] for n in names]) if names else np.zeros(0)
         self._q_hi = np.concatenate([arms[n].truth.limits[:, 1] for n in names]) if names else np.zeros(0)
         self._qpos_adr = np.concatenate([arms[n].qpos_adr for n in names]) if names else np.zeros(0, np.int64)
+        self._dq_max = self._vmax * DT_S
+        self._arms_moving = False
+        self._jaws_moving = False
         self._jaw_names = [t for t in tools if t.startswith("driver")]
         self._jaw = np.zeros(len(self._jaw_names))  # 0 closed .. 1 open
         self._jaw_cmd = np.zeros(len(self._jaw_names))
@@ -181,17 +185,27 @@ class Cell:
         """Advance one 1 ms tick: joint and jaw servos, played tracks and events, listeners."""
         self._tick += 1
         t = self.t
-        if self._q.size and not np.array_equal(self._q, self._q_cmd):
-            lim = self._vmax * DT_S
-            self._q = np.clip(self._q + np.clip(self._q_cmd - self._q, -lim, lim), self._q_lo, self._q_hi)
-            self._dirty = True
+        if self._arms_moving:
+            # Targets are kept inside the limits (set_arm_target), so this never leaves them.
+            dq = self._q_cmd - self._q
+            if dq.any():
+                np.minimum(dq, self._dq_max, out=dq)
+                np.maximum(dq, -self._dq_max, out=dq)
+                self._q += dq
+                self._dirty = True
+            else:
+                self._arms_moving = False
         while self._jaw_events and self._jaw_events[0][0] <= t:
             _, tool, closed = self._jaw_events.pop(0)
             self.set_jaw(tool, closed)
-        if self._jaw.size and not np.array_equal(self._jaw, self._jaw_cmd):
-            step = JAW_SPEED_RAD_S / JAW_OPEN_RAD * DT_S
-            self._jaw = self._jaw + np.clip(self._jaw_cmd - self._jaw, -step, step)
-            self._dirty = True
+        if self._jaws_moving:
+            dj = self._jaw_cmd - self._jaw
+            if dj.any():
+                step = JAW_SPEED_RAD_S / JAW_OPEN_RAD * DT_S
+                self._jaw += np.clip(dj, -step, step)
+                self._dirty = True
+            else:
+                self._jaws_moving = False
         if self._tracks:
             self._dirty = True
         for fn in self._hooks:
@@ -216,8 +230,11 @@ class Cell:
         return self._q_cmd[self._arm_slices[name]].copy()
 
     def set_arm_target(self, name: str, q: NDArray[np.float64]) -> None:
-        """Set an arm's joint set-point; the servo moves there at the joints' speed limits."""
-        self._q_cmd[self._arm_slices[name]] = q
+        """Set an arm's joint set-point; the servo moves there at the joints' speed limits (a set-point
+        beyond the arm's hard limits is held at them)."""
+        s = self._arm_slices[name]
+        np.clip(q, self._q_lo[s], self._q_hi[s], out=self._q_cmd[s])
+        self._arms_moving = True
 
     def set_arm_q(self, name: str, q: NDArray[np.float64]) -> None:
         """Put an arm at ``q`` at once (set-up, not control), set-point included."""
@@ -228,8 +245,25 @@ class Cell:
 
     # -- tools, needle ------------------------------------------------------------------------------------
     def set_jaw(self, tool: str, closed: bool) -> None:
-        """Command a needle driver's jaws (they take 0.1 s to move)."""
-        self._jaw_cmd[self._jaw_names.index(tool)] = 0.0 if closed else 1.0
+        """Command a needle driver's jaws (they take 0.1 s to move), passing the needle on as the tools
+        do: when its holder opens, the needle goes to the one other closed driver (where it is now), or
+        is released if there is none (as :func:`visuoteach.demo.events.holder_timeline` replays it); a
+        driver closing on a released needle within ``GRASP_REACH_M`` of its jaw tips grasps it."""
+        i = self._jaw_names.index(tool)
+        was_closed = self._jaw_cmd[i] == 0.0
+        self._jaw_cmd[i] = 0.0 if closed else 1.0
+        self._jaws_moving = True
+        if not closed and was_closed and self._needle_holder == tool:
+            others = [t for t in self._jaw_names if t != tool and self.jaw_closed(t)]
+            if len(others) == 1:
+                self.attach_needle(others[0])
+            else:
+                self.release_needle()
+        elif closed and not was_closed and self._needle_holder is None and "needle" not in self._tracks:
+            tip = self.pose(tool)[:3, 3]
+            arc = se3.transform_points(self._T_world_needle, self.needle.points(64))
+            if np.min(np.linalg.norm(arc - tip, axis=1)) <= GRASP_REACH_M:
+                self.attach_needle(tool)
 
     def jaw_closed(self, tool: str) -> bool:
         """Whether the jaw is commanded closed."""

@@ -62,6 +62,7 @@ class SimRobot:
         self._model = self._arm.nominal
         self.ik_tol_m, self.ik_tol_rad = ik_tol_m, ik_tol_rad
         self.rest_q = cell.arm_q(arm)  # the redundancy is resolved towards the posture it starts in
+        self._lo, self._hi = self._model.limits[:, 0].copy(), self._model.limits[:, 1].copy()
 
     @property
     def name(self) -> str:
@@ -95,15 +96,15 @@ class SimRobot:
         return self._model.fk(np.asarray(q, dtype=float))
 
     def _check_limits(self, q: NDArray[np.float64]) -> None:
-        lo, hi = self._model.limits[:, 0], self._model.limits[:, 1]
-        bad = np.flatnonzero((q < lo) | (q > hi))
-        if bad.size:
-            j = int(bad[0])
+        lo, hi = self._lo, self._hi
+        bad = (q < lo) | (q > hi)
+        if bad.any():
+            j = int(np.flatnonzero(bad)[0])
             raise JointLimitError(self.name, j, float(q[j]), (float(lo[j]), float(hi[j])))
 
     def command_joints(self, q: NDArray[np.float64]) -> None:
         q = np.asarray(q, dtype=float)
-        if q.shape != (7,) or not np.isfinite(q).all():
+        if q.shape != (7,) or not np.isfinite(q.sum()):
             raise InvalidInputError(f"robot {self.name}: a joint command must be 7 finite numbers, got {q}")
         self._check_limits(q)
         self.cell.set_arm_target(self.name, q)
