@@ -41,6 +41,16 @@ def render_default_mujoco(cell, size=(640, 480)):
     return t
 
 
+def cpu_time_s(fn, n: int = 30) -> float:
+    """Mean CPU time (s, all threads of this process) of one call: what wall time would be on an idle
+    machine with the renderer's threads run one after the other."""
+    fn()
+    t0 = time.process_time()
+    for _ in range(n):
+        fn()
+    return (time.process_time() - t0) / n
+
+
 def loop_rtf(cell, camera: SimCamera | None, seconds: float) -> tuple[float, float]:
     """Simulated seconds per wall second of a control loop commanding every robot at 1 kHz, and the CPU
     seconds (all threads of this process, the renderer's included) spent per simulated second."""
@@ -70,10 +80,17 @@ def main() -> None:
     print(f"build the 3-arm sewing cell                    {time.perf_counter() - t0:8.2f} s")
 
     cam = SimCamera(cell, CameraConfig(noise_std=2.0), streaming=False)
+    full = SimCamera(cell, CameraConfig(noise_std=2.0, static_background=False), streaming=False)
     state = cell.snapshot_state()
     t_stereo = median_time_s(lambda: cam._render_states([state], 0), repeat=30)
+    t_full = median_time_s(lambda: full._render_states([state], 0), repeat=30)
     t_default = render_default_mujoco(cell)
     report("stereo 640x480, ours (noise, BGR)", t_stereo, t_default, "MuJoCo defaults")
+    report("stereo 640x480, ours", t_stereo, t_full, "table drawn every frame")
+    c_stereo = cpu_time_s(lambda: cam._render_states([state], 0))
+    c_full = cpu_time_s(lambda: full._render_states([state], 0))
+    print(f"  CPU time per stereo pair: {c_stereo * 1e3:6.2f} ms (table every frame: {c_full * 1e3:6.2f} ms)")
+    full.close()
 
     def one_view():
         cell.restore_into(state, cam._data)

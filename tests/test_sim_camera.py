@@ -259,3 +259,18 @@ def test_motion_blur_averages_the_exposure(cell, detector):
     assert grey_fraction(f.left.image) > 1.2 * grey_fraction(sharp)
     still.close()
     cam.close()
+
+
+def test_static_background_compositing_gives_the_same_image(cell):
+    full = SimCamera(cell, CameraConfig(noise_std=0.0, static_background=False), streaming=False)
+    fast = SimCamera(cell, CameraConfig(noise_std=0.0), streaming=False)
+    a, b = full.capture(), fast.capture()
+    np.testing.assert_array_equal(a.left.image, b.left.image)
+    np.testing.assert_array_equal(a.right.image, b.right.image)
+    # Moving the rig renders a new background.
+    T = cell.T_world_cam()
+    cell.set_pose("stereo_rig", T @ se3.make(t=[0.01, 0.0, 0.0]))
+    np.testing.assert_array_equal(full.capture().left.image, fast.capture().left.image)
+    cell.set_pose("stereo_rig", T)
+    full.close()
+    fast.close()

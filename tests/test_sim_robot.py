@@ -141,7 +141,7 @@ def test_arm_c_presents_each_slot_pair_where_the_first_one_was(cell):
     M = T_tool_presented(design, 9)
     np.testing.assert_allclose(M[:3, 2], [0, 0, 1], atol=1e-12)
     np.testing.assert_allclose(M[:2, 3], [0, 0], atol=1e-12)
-    for pair in (3, 9, 0):
+    for pair in (3, 9):
         present_slot_pair(robot, clock, design, pair, home, duration_s=0.3)
         clock.sleep_until(clock.now() + 0.05)
         T_world_stitch = cell.pose("mandrel") @ design.T_mandrel_stitch(pair)

@@ -45,7 +45,7 @@ ANGLE_PER_LENGTH = 1.0
 JAW_OPEN_RAD = 0.35
 JAW_SPEED_RAD_S = 3.5  # a motorised driver opens or closes in 0.1 s
 GRASP_REACH_M = 0.0015  # closing jaws catch a free needle whose wire passes this close to the jaw tips
-GROUP_SCENE, GROUP_BOARD = 0, 3
+GROUP_SCENE, GROUP_STATIC, GROUP_BOARD = 0, 1, 3  # moving things, the table and floor, the board
 _HIDDEN = np.array([0.0, 0.0, -10.0])  # where the calibration board waits, under the floor
 
 
@@ -613,7 +613,15 @@ def build_cell(spec: CellSpec) -> Cell:
     C = mujoco.mjtGeom
     wb.add_light(name="top", pos=[0.0, -0.3, 1.8], dir=[0.0, 0.15, -1.0], diffuse=[0.5, 0.5, 0.5], castshadow=False)
     # A box, not a plane: MuJoCo draws a plane as a fine grid of quads, which costs the CPU renderer 3x.
-    _geom(wb, name="floor", type=C.mjGEOM_BOX, size=[3, 3, 0.01], pos=[0, 0, -0.76], rgba=[0.5, 0.52, 0.55, 1], group=1)
+    _geom(
+        wb,
+        name="floor",
+        type=C.mjGEOM_BOX,
+        size=[3, 3, 0.01],
+        pos=[0, 0, -0.76],
+        rgba=[0.5, 0.52, 0.55, 1],
+        group=GROUP_STATIC,
+    )
     _geom(
         wb,
         name="table",
@@ -621,7 +629,7 @@ def build_cell(spec: CellSpec) -> Cell:
         size=[0.8, 0.6, 0.02],
         pos=[0, 0.05, -0.02],
         rgba=[0.32, 0.34, 0.4, 1],
-        group=1,
+        group=GROUP_STATIC,
     )
     for a in spec.arms:
         st = arms[a.name]

@@ -23,6 +23,9 @@ __all__ = ["BoardSpec", "TexturedMesh", "aruco_dictionary", "board_mesh", "mandr
 
 # Pixels per marker bit in the textures: a 4x4 marker (6 bits across with its border) is 120 px wide.
 _PX_PER_BIT = 20
+# Printed black: ink reflects a little light. It also keeps every lit surface off pure black, which the
+# camera's background compositing reserves for "nothing drawn here".
+INK = 10
 
 
 @dataclass(frozen=True)
@@ -61,7 +64,8 @@ def _face_image(dictionary: cv2.aruco.Dictionary, marker_id: int, spec: PrismSpe
     m_px = bits * _PX_PER_BIT
     q_px = round(m_px * spec.quiet_zone_m / spec.marker_size_m)
     face = np.full((m_px + 2 * q_px, m_px + 2 * q_px), 255, np.uint8)
-    face[q_px : q_px + m_px, q_px : q_px + m_px] = cv2.aruco.generateImageMarker(dictionary, int(marker_id), m_px)
+    marker = cv2.aruco.generateImageMarker(dictionary, int(marker_id), m_px)
+    face[q_px : q_px + m_px, q_px : q_px + m_px] = np.maximum(marker, INK)
     return face
 
 
@@ -234,7 +238,7 @@ def board_mesh(spec: BoardSpec, px_per_square: int = 40, thickness_m: float = 0.
         for i in range(cols + 1):
             if (i + j) % 2 == 0:
                 y0, x0 = m + j * px_per_square, m + i * px_per_square
-                img[y0 : y0 + px_per_square, x0 : x0 + px_per_square] = 0
+                img[y0 : y0 + px_per_square, x0 : x0 + px_per_square] = INK
     w, h = spec.size_m
     hx, hy = w / 2, h / 2
     white = (0.5 * m / Wp, 0.5 * m / Hp)
