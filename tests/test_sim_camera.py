@@ -205,6 +205,10 @@ def test_frames_arrive_at_the_rate_with_the_latency_showing_the_past(cell, detec
     seen = detect(detector, f.left.image)[marker]
     assert np.abs(seen - projected(f.left.t_capture)).max() < 1.0
     assert np.abs(seen - projected(f.left.t_delivery)).max() > 20.0
+    # The camera keeps each frame's ground truth: the tool where the track had it at capture.
+    truth = cam.ground_truth(f.index)["driver_a"]
+    expected = se3.make(T0[:3, :3], T0[:3, 3] + 0.2 * (f.left.t_capture - t0) * x_world)
+    np.testing.assert_allclose(truth, expected, atol=1e-9)
     cam.close()
 
 

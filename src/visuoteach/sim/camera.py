@@ -19,7 +19,7 @@ Sensor noise is Gaussian, seeded per frame index.
 
 from __future__ import annotations
 
-from collections import deque
+from collections import OrderedDict, deque
 from dataclasses import dataclass
 
 import cv2
@@ -151,6 +151,8 @@ class SimCamera:
         self._rig_id = m.body("stereo_rig").id
         self._bg: dict[int, NDArray[np.uint8]] = {}
         self._bg_key: bytes | None = None
+        self._truth: OrderedDict[int, NDArray[np.float64]] = OrderedDict()
+        self._truth_data = mujoco.MjData(m)
         rng = np.random.default_rng([self.config.seed, 999])
         ch = 1 if self.config.grey else 3
         self._pad = 16
@@ -187,6 +189,9 @@ class SimCamera:
                 self._pending.popleft()
             if self._pending and self._pending[0].t_delivery <= now + 1e-9:
                 p = self._pending.popleft()
+                self._truth[p.index] = p.states[len(p.states) // 2]
+                while len(self._truth) > 256:
+                    self._truth.popitem(last=False)
                 left, right = self._render_states(p.states, p.index)
                 return StereoFrame(
                     Frame(left, p.t_capture, p.t_delivery), Frame(right, p.t_capture, p.t_delivery), p.index
@@ -362,6 +367,16 @@ class SimCamera:
         return rw, rh, cv2.convertMaps(mx, my, cv2.CV_16SC2)
 
     # -- ground truth (tests and experiments only, never the pipeline) ------------------------------------
+    def ground_truth(self, index: int) -> dict[str, NDArray[np.float64]]:
+        """True world pose (4, 4) of every named body when frame ``index`` was exposed (at mid-exposure
+        with motion blur); kept for the last 256 frames read. Raises ``KeyError`` for others."""
+        state = self._truth[index]
+        self.cell.restore_into(state, self._truth_data)
+        m, d = self.cell.model, self._truth_data
+        return {
+            m.body(i).name: se3.make(d.xmat[i].reshape(3, 3), d.xpos[i]) for i in range(1, m.nbody) if m.body(i).name
+        }
+
     def T_world_camera(self, which: str = "left") -> NDArray[np.float64]:
         """True pose of a camera's OpenCV optical frame in the world, shape (4, 4)."""
         self.cell.pose("stereo_rig")  # brings the model up to date
