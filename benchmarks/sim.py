@@ -1,5 +1,6 @@
-"""Simulated cell benchmarks: stereo render time of the three-arm sewing cell and the real-time factor of
-the whole simulated loop (1 kHz joint servo + three robots commanded every tick + 30 Hz stereo frames).
+"""Simulated cell benchmarks: the open-loop replay error of the arms' kinematic model (the paper's 5.23 mm),
+stereo render time of the three-arm sewing cell and the real-time factor of the whole simulated loop
+(1 kHz joint servo + three robots commanded every tick + 30 Hz stereo frames).
 
 Run: ``MUJOCO_GL=egl PYTHONPATH=src python benchmarks/sim.py``. Medians; baselines are measured in the
 same process (MuJoCo's default render settings; the loop without cameras).
@@ -17,6 +18,7 @@ import numpy as np
 
 from _timing import median_time_s, report
 from visuoteach.sim import CameraConfig, SimCamera, SimClock, SimRobot, build_cell, sewing_cell
+from visuoteach.sim.robot import open_loop_replay_errors_m
 
 
 def render_default_mujoco(cell, size=(640, 480)):
@@ -78,6 +80,18 @@ def main() -> None:
     t0 = time.perf_counter()
     cell = build_cell(sewing_cell("robots"))
     print(f"build the 3-arm sewing cell                    {time.perf_counter() - t0:8.2f} s")
+
+    # The paper's "no visual servoing" figure: 5.23 mm. Open-loop replay after registration, three seeds.
+    errs = []
+    for seed in (0, 1, 2):
+        c = cell if seed == 0 else build_cell(sewing_cell("robots", seed=seed))
+        errs += [open_loop_replay_errors_m(c, SimRobot(c, n), seed=seed) for n in c.arms]
+    e = np.concatenate(errs)
+    print(
+        f"open-loop replay error, 3 seeds x 3 arms x 40 poses: mean {e.mean() * 1e3:5.2f} mm, "
+        f"RMS {np.sqrt(np.mean(e**2)) * 1e3:5.2f} mm, per arm means "
+        f"{', '.join(f'{x.mean() * 1e3:.1f}' for x in errs)} mm   (paper: 5.23 mm)"
+    )
 
     cam = SimCamera(cell, CameraConfig(noise_std=2.0), streaming=False)
     full = SimCamera(cell, CameraConfig(noise_std=2.0, static_background=False), streaming=False)
