@@ -72,13 +72,20 @@ class DHTable:
 
     def frames(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
         """Poses of frames 0..7 in the base frame for joint positions ``q``, shape (8, 4, 4)."""
-        q = np.asarray(q, dtype=float)
-        out = np.empty((self.n_joints + 1, 4, 4))
-        T = np.eye(4)
-        out[0] = T
-        for i in range(self.n_joints):
-            T = T @ _dh(self.theta[i] + q[i], self.d[i], self.a[i], self.alpha[i])
-            out[i + 1] = T
+        th = self.theta + np.asarray(q, dtype=float)
+        ct, st = np.cos(th), np.sin(th)
+        ca, sa = np.cos(self.alpha), np.sin(self.alpha)
+        n = self.n_joints
+        # All the link transforms at once (the solver's inner loop), then their running product.
+        L = np.zeros((n, 4, 4))
+        L[:, 0, 0], L[:, 0, 1], L[:, 0, 2], L[:, 0, 3] = ct, -st * ca, st * sa, self.a * ct
+        L[:, 1, 0], L[:, 1, 1], L[:, 1, 2], L[:, 1, 3] = st, ct * ca, -ct * sa, self.a * st
+        L[:, 2, 1], L[:, 2, 2], L[:, 2, 3] = sa, ca, self.d
+        L[:, 3, 3] = 1.0
+        out = np.empty((n + 1, 4, 4))
+        out[0] = np.eye(4)
+        for i in range(n):
+            np.matmul(out[i], L[i], out=out[i + 1])
         return out
 
     def fk(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -251,9 +258,10 @@ def solve_ik(
         JJt = J @ J.T
         y = np.linalg.solve(JJt + lam2 * np.eye(6), e)
         dq = J.T @ y
-        # Null-space projector of the (undamped) Jacobian: pull towards the seed without moving the flange.
-        N = np.eye(len(q)) - J.T @ np.linalg.solve(JJt + 1e-9 * np.eye(6), J)
-        dq += nullspace_gain * N @ (q_seed - q)
+        # Null-space projector of the (undamped) Jacobian: pull towards the rest posture without moving
+        # the flange.
+        pull = q_seed - q
+        dq += nullspace_gain * (pull - J.T @ np.linalg.solve(JJt + 1e-9 * np.eye(6), J @ pull))
         q = q + dq
     _, q_best, ep, er = best
     return IKResult(q_best, ep, er, it)
