@@ -278,3 +278,16 @@ def test_static_background_compositing_gives_the_same_image(cell):
     cell.set_pose("stereo_rig", T)
     full.close()
     fast.close()
+
+
+def test_frames_are_bgr_or_grey_uint8(cell):
+    bgr = SimCamera(cell, CameraConfig(noise_std=0.0), streaming=False)
+    grey = SimCamera(cell, CameraConfig(noise_std=1.0, grey=True), streaming=False)
+    a, b = bgr.capture().left.image, grey.capture().left.image
+    assert a.dtype == np.uint8 and a.shape == (480, 640, 3)
+    assert b.dtype == np.uint8 and b.shape == (480, 640)
+    assert np.abs(cv2.cvtColor(a, cv2.COLOR_BGR2GRAY).astype(float) - b).mean() < 1.5
+    # The table is bluish grey: BGR order puts its larger blue value first.
+    assert a[470, 5, 0] > a[470, 5, 2]
+    bgr.close()
+    grey.close()
