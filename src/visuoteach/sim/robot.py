@@ -146,7 +146,8 @@ def open_loop_replay_errors_m(
     kinematic error remains; the paper's positions-only absolute orientation). Then it is commanded, by
     its own inverse kinematics through that registration, to ``n_path`` camera-frame tool poses that the
     true arm reaches elsewhere in the same workspace. Returns, per path pose, the distance of the true
-    tool origin from the commanded one, shape (n_path,).
+    tool origin from the commanded one, shape (<= n_path,): poses the robot refuses (a joint limit on
+    its own model) are left out.
     """
     from visuoteach.geometry.registration import register_poses
 
@@ -164,12 +165,15 @@ def open_loop_replay_errors_m(
     w = (arm.q_ref.max(axis=0) - arm.q_ref.min(axis=0)) / 2
     q_path = arm.q_home + rng.uniform(-1.0, 1.0, (n_path, 7)) * w
     lim = arm.truth.limits
-    q_path = np.clip(q_path, lim[:, 0] + 0.05, lim[:, 1] - 0.05)
+    q_path = np.clip(q_path, lim[:, 0] + 0.15, lim[:, 1] - 0.15)
     targets = [T_cam_world @ arm.T_world_base @ arm.truth.fk(q) @ arm.T_ee_tool for q in q_path]
     errors = []
     for q, T_target in zip(q_path, targets, strict=True):
         cell.set_arm_q(robot.name, q)  # start near the answer, as along a continuous path
-        robot.command_flange(se3.inv(T_cam_base) @ T_target @ se3.inv(robot.T_ee_tool))
+        try:
+            robot.command_flange(se3.inv(T_cam_base) @ T_target @ se3.inv(robot.T_ee_tool))
+        except (JointLimitError, UnreachableError):
+            continue  # the robot refuses this pose (reported, not executed): no error to measure
         cell.advance_to(cell.t + 0.1)
         errors.append(se3.translation_distance(T_cam_world @ cell.pose(arm.tool), T_target))
     cell.set_arm_q(robot.name, q0)
