@@ -178,3 +178,24 @@ def test_opening_the_holder_hands_the_needle_to_the_other_closed_driver():
     c.set_pose("driver_a", c.pose("needle") @ se3.inv(c.needle.T_tool_needle(0.8)))
     c.set_jaw("driver_a", closed=True)
     assert c.needle_holder == "driver_a"
+
+
+def test_default_view_shows_markers_of_every_tool(cell):
+    """The start pose of the robot cell: each tool shows at least one decodable marker to both cameras."""
+    import cv2
+
+    from visuoteach.sim import SimCamera
+
+    p = cv2.aruco.DetectorParameters()
+    p.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    p.minMarkerDistanceRate = 0.05
+    det = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50), p)
+    cam = SimCamera(cell, streaming=False)
+    pair = cam.capture()
+    cam.close()
+    for img in (pair.left.image, pair.right.image):
+        _, ids, _ = det.detectMarkers(img)
+        found = set(np.ravel(ids).tolist()) if ids is not None else set()
+        for name, tool in cell.tools.items():
+            assert found & set(tool.ids.tolist()), f"no marker of {name} in view (found {sorted(found)})"
+        assert found <= set().union(*(set(t.ids.tolist()) for t in cell.tools.values()))
