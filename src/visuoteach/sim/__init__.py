@@ -11,8 +11,9 @@ Typical use::
     clock = SimClock(cell)
 """
 
+from visuoteach.sim.builder import build_cell
 from visuoteach.sim.camera import CalibrationViews, CameraConfig, SimCamera
-from visuoteach.sim.cell import DT_S, Cell, build_cell
+from visuoteach.sim.cell import DT_S, Cell
 from visuoteach.sim.kinematics import DHTable, dh_table
 from visuoteach.sim.layout import ArmSpec, CellSpec, RigSpec, sewing_cell
 from visuoteach.sim.markers import BoardSpec

@@ -1,6 +1,6 @@
 """What a simulated cell contains and where: arms, tools, the mandrel, the stereo rig.
 
-A :class:`CellSpec` is plain data; :func:`visuoteach.sim.cell.build_cell` turns it into a running
+A :class:`CellSpec` is plain data; :func:`visuoteach.sim.builder.build_cell` turns it into a running
 :class:`~visuoteach.sim.cell.Cell`. :func:`sewing_cell` is the default: the paper's three-arm sewing cell
 (arms A and B with needle drivers, arm C with the mandrel), or its demonstration variant (the two drivers
 hand-held, i.e. free bodies moved by pose, and the mandrel on a turning stand).

@@ -2,7 +2,7 @@
 arm of the cell, :class:`SimClock` implements :class:`~visuoteach.control.driver.Clock` on its time.
 
 A SimRobot knows only what a real controller knows: its joint positions (exact encoders) and its
-data-sheet kinematics, which differ from the simulated arm's (see :func:`visuoteach.sim.cell.build_cell`).
+data-sheet kinematics, which differ from the simulated arm's (see :func:`visuoteach.sim.builder.build_cell`).
 Its reported flange pose, its inverse kinematics and therefore its open-loop accuracy carry that error;
 visual servoing is what removes it.
 """
