@@ -1,5 +1,6 @@
-"""Simulated cell benchmarks: stereo render time of the three-arm sewing cell and the real-time factor of
-the whole simulated loop (1 kHz joint servo + three robots commanded every tick + 30 Hz stereo frames).
+"""Simulated cell benchmarks: the open-loop replay error of the arms' kinematic model (the paper's 5.23 mm),
+stereo render time of the three-arm sewing cell and the real-time factor of the whole simulated loop
+(1 kHz joint servo + three robots commanded every tick + 30 Hz stereo frames).
 
 Run: ``MUJOCO_GL=egl PYTHONPATH=src python benchmarks/sim.py``. Medians; baselines are measured in the
 same process (MuJoCo's default render settings; the loop without cameras).
@@ -17,6 +18,7 @@ import numpy as np
 
 from _timing import median_time_s, report
 from visuoteach.sim import CameraConfig, SimCamera, SimClock, SimRobot, build_cell, sewing_cell
+from visuoteach.sim.robot import open_loop_replay_errors_m
 
 
 def render_default_mujoco(cell, size=(640, 480)):
@@ -39,6 +41,16 @@ def render_default_mujoco(cell, size=(640, 480)):
     m.light_castshadow[:] = saved[3]
     m.vis.quality.shadowsize = 0
     return t
+
+
+def cpu_time_s(fn, n: int = 30) -> float:
+    """Mean CPU time (s, all threads of this process) of one call: what wall time would be on an idle
+    machine with the renderer's threads run one after the other."""
+    fn()
+    t0 = time.process_time()
+    for _ in range(n):
+        fn()
+    return (time.process_time() - t0) / n
 
 
 def loop_rtf(cell, camera: SimCamera | None, seconds: float) -> tuple[float, float]:
@@ -69,11 +81,30 @@ def main() -> None:
     cell = build_cell(sewing_cell("robots"))
     print(f"build the 3-arm sewing cell                    {time.perf_counter() - t0:8.2f} s")
 
+    # The paper's "no visual servoing" figure: 5.23 mm. Open-loop replay after registration, three seeds.
+    errs = []
+    for seed in (0, 1, 2):
+        c = cell if seed == 0 else build_cell(sewing_cell("robots", seed=seed))
+        errs += [open_loop_replay_errors_m(c, SimRobot(c, n), seed=seed) for n in c.arms]
+    e = np.concatenate(errs)
+    print(
+        f"open-loop replay error, 3 seeds x 3 arms x 40 poses: mean {e.mean() * 1e3:5.2f} mm, "
+        f"RMS {np.sqrt(np.mean(e**2)) * 1e3:5.2f} mm, per arm means "
+        f"{', '.join(f'{x.mean() * 1e3:.1f}' for x in errs)} mm   (paper: 5.23 mm)"
+    )
+
     cam = SimCamera(cell, CameraConfig(noise_std=2.0), streaming=False)
+    full = SimCamera(cell, CameraConfig(noise_std=2.0, static_background=False), streaming=False)
     state = cell.snapshot_state()
     t_stereo = median_time_s(lambda: cam._render_states([state], 0), repeat=30)
+    t_full = median_time_s(lambda: full._render_states([state], 0), repeat=30)
     t_default = render_default_mujoco(cell)
     report("stereo 640x480, ours (noise, BGR)", t_stereo, t_default, "MuJoCo defaults")
+    report("stereo 640x480, ours", t_stereo, t_full, "table drawn every frame")
+    c_stereo = cpu_time_s(lambda: cam._render_states([state], 0))
+    c_full = cpu_time_s(lambda: full._render_states([state], 0))
+    print(f"  CPU time per stereo pair: {c_stereo * 1e3:6.2f} ms (table every frame: {c_full * 1e3:6.2f} ms)")
+    full.close()
 
     def one_view():
         cell.restore_into(state, cam._data)

@@ -205,6 +205,10 @@ def test_frames_arrive_at_the_rate_with_the_latency_showing_the_past(cell, detec
     seen = detect(detector, f.left.image)[marker]
     assert np.abs(seen - projected(f.left.t_capture)).max() < 1.0
     assert np.abs(seen - projected(f.left.t_delivery)).max() > 20.0
+    # The camera keeps each frame's ground truth: the tool where the track had it at capture.
+    truth = cam.ground_truth(f.index)["driver_a"]
+    expected = se3.make(T0[:3, :3], T0[:3, 3] + 0.2 * (f.left.t_capture - t0) * x_world)
+    np.testing.assert_allclose(truth, expected, atol=1e-9)
     cam.close()
 
 
@@ -259,3 +263,31 @@ def test_motion_blur_averages_the_exposure(cell, detector):
     assert grey_fraction(f.left.image) > 1.2 * grey_fraction(sharp)
     still.close()
     cam.close()
+
+
+def test_static_background_compositing_gives_the_same_image(cell):
+    full = SimCamera(cell, CameraConfig(noise_std=0.0, static_background=False), streaming=False)
+    fast = SimCamera(cell, CameraConfig(noise_std=0.0), streaming=False)
+    a, b = full.capture(), fast.capture()
+    np.testing.assert_array_equal(a.left.image, b.left.image)
+    np.testing.assert_array_equal(a.right.image, b.right.image)
+    # Moving the rig renders a new background.
+    T = cell.T_world_cam()
+    cell.set_pose("stereo_rig", T @ se3.make(t=[0.01, 0.0, 0.0]))
+    np.testing.assert_array_equal(full.capture().left.image, fast.capture().left.image)
+    cell.set_pose("stereo_rig", T)
+    full.close()
+    fast.close()
+
+
+def test_frames_are_bgr_or_grey_uint8(cell):
+    bgr = SimCamera(cell, CameraConfig(noise_std=0.0), streaming=False)
+    grey = SimCamera(cell, CameraConfig(noise_std=1.0, grey=True), streaming=False)
+    a, b = bgr.capture().left.image, grey.capture().left.image
+    assert a.dtype == np.uint8 and a.shape == (480, 640, 3)
+    assert b.dtype == np.uint8 and b.shape == (480, 640)
+    assert np.abs(cv2.cvtColor(a, cv2.COLOR_BGR2GRAY).astype(float) - b).mean() < 1.5
+    # The table is bluish grey: BGR order puts its larger blue value first.
+    assert a[470, 5, 0] > a[470, 5, 2]
+    bgr.close()
+    grey.close()

@@ -12,8 +12,9 @@ Typical use::
     clock = SimClock(cell)
 """
 
+from visuoteach.sim.builder import build_cell
 from visuoteach.sim.camera import CalibrationViews, CameraConfig, SimCamera
-from visuoteach.sim.cell import DT_S, Cell, build_cell
+from visuoteach.sim.cell import DT_S, Cell
 from visuoteach.sim.demonstrator import (
     DemonstratorConfig,
     SimulatedDemonstration,

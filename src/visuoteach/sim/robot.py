@@ -2,7 +2,7 @@
 arm of the cell, :class:`SimClock` implements :class:`~visuoteach.control.driver.Clock` on its time.
 
 A SimRobot knows only what a real controller knows: its joint positions (exact encoders) and its
-data-sheet kinematics, which differ from the simulated arm's (see :func:`visuoteach.sim.cell.build_cell`).
+data-sheet kinematics, which differ from the simulated arm's (see :func:`visuoteach.sim.builder.build_cell`).
 Its reported flange pose, its inverse kinematics and therefore its open-loop accuracy carry that error;
 visual servoing is what removes it.
 """
@@ -62,6 +62,7 @@ class SimRobot:
         self._model = self._arm.nominal
         self.ik_tol_m, self.ik_tol_rad = ik_tol_m, ik_tol_rad
         self.rest_q = cell.arm_q(arm)  # the redundancy is resolved towards the posture it starts in
+        self._lo, self._hi = self._model.limits[:, 0].copy(), self._model.limits[:, 1].copy()
 
     @property
     def name(self) -> str:
@@ -95,15 +96,15 @@ class SimRobot:
         return self._model.fk(np.asarray(q, dtype=float))
 
     def _check_limits(self, q: NDArray[np.float64]) -> None:
-        lo, hi = self._model.limits[:, 0], self._model.limits[:, 1]
-        bad = np.flatnonzero((q < lo) | (q > hi))
-        if bad.size:
-            j = int(bad[0])
+        lo, hi = self._lo, self._hi
+        bad = (q < lo) | (q > hi)
+        if bad.any():
+            j = int(np.flatnonzero(bad)[0])
             raise JointLimitError(self.name, j, float(q[j]), (float(lo[j]), float(hi[j])))
 
     def command_joints(self, q: NDArray[np.float64]) -> None:
         q = np.asarray(q, dtype=float)
-        if q.shape != (7,) or not np.isfinite(q).all():
+        if q.shape != (7,) or not np.isfinite(q.sum()):
             raise InvalidInputError(f"robot {self.name}: a joint command must be 7 finite numbers, got {q}")
         self._check_limits(q)
         self.cell.set_arm_target(self.name, q)
@@ -145,7 +146,8 @@ def open_loop_replay_errors_m(
     kinematic error remains; the paper's positions-only absolute orientation). Then it is commanded, by
     its own inverse kinematics through that registration, to ``n_path`` camera-frame tool poses that the
     true arm reaches elsewhere in the same workspace. Returns, per path pose, the distance of the true
-    tool origin from the commanded one, shape (n_path,).
+    tool origin from the commanded one, shape (<= n_path,): poses the robot refuses (a joint limit on
+    its own model) are left out.
     """
     from visuoteach.geometry.registration import register_poses
 
@@ -163,12 +165,15 @@ def open_loop_replay_errors_m(
     w = (arm.q_ref.max(axis=0) - arm.q_ref.min(axis=0)) / 2
     q_path = arm.q_home + rng.uniform(-1.0, 1.0, (n_path, 7)) * w
     lim = arm.truth.limits
-    q_path = np.clip(q_path, lim[:, 0] + 0.05, lim[:, 1] - 0.05)
+    q_path = np.clip(q_path, lim[:, 0] + 0.15, lim[:, 1] - 0.15)
     targets = [T_cam_world @ arm.T_world_base @ arm.truth.fk(q) @ arm.T_ee_tool for q in q_path]
     errors = []
     for q, T_target in zip(q_path, targets, strict=True):
         cell.set_arm_q(robot.name, q)  # start near the answer, as along a continuous path
-        robot.command_flange(se3.inv(T_cam_base) @ T_target @ se3.inv(robot.T_ee_tool))
+        try:
+            robot.command_flange(se3.inv(T_cam_base) @ T_target @ se3.inv(robot.T_ee_tool))
+        except (JointLimitError, UnreachableError):
+            continue  # the robot refuses this pose (reported, not executed): no error to measure
         cell.advance_to(cell.t + 0.1)
         errors.append(se3.translation_distance(T_cam_world @ cell.pose(arm.tool), T_target))
     cell.set_arm_q(robot.name, q0)
