@@ -12,6 +12,7 @@ import sys
 import click
 
 from visuoteach.cli import calibrate, markers  # noqa: F401  (register the commands)
+from visuoteach.cli import demo as _demo  # noqa: F401  (registers the command)
 from visuoteach.cli import doctor as _doctor  # noqa: F401  (registers the command)
 from visuoteach.cli import learn as _learn  # noqa: F401  (registers learn and plot)
 from visuoteach.cli import sim as _sim  # noqa: F401  (registers the command)

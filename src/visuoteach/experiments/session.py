@@ -19,6 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from visuoteach.control.registration import RobotRegistration, register_robot
+from visuoteach.demo.recording import Recorder
 from visuoteach.geometry import se3
 from visuoteach.sim import CameraConfig, Cell, CellSpec, SimCamera, SimClock, SimRobot, build_cell
 from visuoteach.vision.boards import ChessboardSpec
@@ -124,13 +125,21 @@ class VisionSource:
         The calibrated rig.
     tools : sequence of ToolBody
     config : TrackerConfig, optional
+    recorder : Recorder, optional
+        Every pose is also written to this recording (:mod:`visuoteach.demo.recording`).
     """
 
     def __init__(
-        self, camera: SimCamera, rig: StereoRig, tools: Sequence[ToolBody], config: TrackerConfig | None = None
+        self,
+        camera: SimCamera,
+        rig: StereoRig,
+        tools: Sequence[ToolBody],
+        config: TrackerConfig | None = None,
+        recorder: Recorder | None = None,
     ):
         self.camera = camera
         self.tracker = Tracker(rig, list(tools), config)
+        self.recorder = recorder
         self.latest: dict[str, ToolPose] = {}
         self.n_frames = 0
 
@@ -142,6 +151,8 @@ class VisionSource:
             for pose in self.tracker.step(frame):
                 out.append(pose)
                 self.latest[pose.tool] = pose
+                if self.recorder is not None:
+                    self.recorder.write_pose(pose)
         return out
 
     def close(self) -> None:

@@ -158,6 +158,8 @@ def dtw_errors(T_ref: NDArray[np.float64], T_exec: NDArray[np.float64]) -> tuple
 
     Each reference sample's error is the mean over the executed samples the warping path matches to it;
     the figures are means over the reference's samples, so a pause in the execution does not weigh more.
+    As with any DTW comparison, an error along the path's direction is absorbed by the warp: what is
+    measured is how far the executed path lies from the reference path, not its lag.
     """
     if len(T_ref) < 2 or len(T_exec) < 2:
         raise InvalidInputError("dtw_errors: need at least two samples on each side")
@@ -203,7 +205,14 @@ def run_trajectory_trials(
         return pose.T_cam_tool
 
     truth: list[NDArray[np.float64]] = []
-    cell.add_hook(lambda t: truth.append(cell.pose(cfg.tool)))
+    logging = [False]
+    nan = float("nan")
+
+    def log_truth(t: float) -> None:
+        if logging[0]:
+            truth.append(cell.pose(cfg.tool))
+
+    cell.add_hook(log_truth)
     robot = session.robots[cfg.arm]
 
     def run(servo: bool, speed: float, registration: str) -> tuple[TrialResult, NDArray[np.float64]]:
@@ -222,17 +231,32 @@ def run_trajectory_trials(
             speed_ratio=np.array([speed]),
         )
         truth.clear()
-        res = ex.run(TaskReference((prim,)), frames={"mandrel": frame_mandrel})
+        logging[0] = True
+        try:
+            res = ex.run(TaskReference((prim,)), frames={"mandrel": frame_mandrel})
+        finally:
+            logging[0] = False
         trace = res.traces[cfg.arm]
         n = min(len(truth), len(trace.t))
+        out = res.outcomes[0]
+        if n < 2:
+            return TrialResult(servo, registration, speed, nan, nan, nan, 0.0, False, out.reason), np.empty((0, 4, 4))
         win = _tracking_window(trace.T_cam_target[:n])
         step = max(1, round(cfg.sample_period_s / 1e-3))
         T_exec = se3.inv(T_world_cam) @ np.stack(truth[:n])[win][::step]
-        et, er, emax = dtw_errors(T_cam_reference, T_exec)
-        out = res.outcomes[0]
         dur = (win.stop - win.start) * 1e-3
+        if len(T_exec) < 2:  # aborted before the reference moved: nothing to compare
+            return TrialResult(servo, registration, speed, nan, nan, nan, dur, False, out.reason), T_exec
+        et, er, emax = dtw_errors(T_cam_reference, T_exec)
         return TrialResult(servo, registration, speed, et, er, emax, dur, out.ok, out.reason), T_exec
 
+    try:
+        return _trials(session, source, cfg, run, frame_mandrel, t_ref, T_mandrel_tool, T_cam_reference, progress)
+    finally:
+        cell.remove_hook(log_truth)
+
+
+def _trials(session, source, cfg, run, frame_mandrel, t_ref, T_mandrel_tool, T_cam_reference, progress):
     def say(text: str) -> None:
         if progress is not None:
             progress(text)

@@ -173,6 +173,10 @@ class Cell:
         """Call ``fn(t)`` after every tick (e.g. a scripted person moving a tool)."""
         self._hooks.append(fn)
 
+    def remove_hook(self, fn: Callable[[float], None]) -> None:
+        """Stop calling a hook added by :meth:`add_hook`."""
+        self._hooks.remove(fn)
+
     def step(self) -> None:
         """Advance one 1 ms tick: joint and jaw servos, played tracks and events, listeners."""
         self._tick += 1

@@ -1,0 +1,65 @@
+"""``visuoteach demo``: the whole pipeline in the embedded simulated sewing cell."""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import click
+from rich.progress import BarColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from visuoteach.cli._app import app, console
+
+
+def _render_summary(summary) -> Table:
+    table = Table(title="visuoteach demo: results beside the paper's")
+    for col in ("figure", "this run", "paper", "goal"):
+        table.add_column(col)
+    for name, r in summary.results.items():
+        paper = "" if r.paper is None else f"{r.paper:.3g} {r.unit}"
+        table.add_row(name, f"{r.value:.3g} {r.unit}", paper, r.goal or "")
+    return table
+
+
+@app.command()
+@click.option("--quick", is_flag=True, help="Fewer, shorter steps (about 2 minutes).")
+@click.option(
+    "-o",
+    "--out",
+    "out_root",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("runs"),
+    show_default=True,
+    help="Folder for the run's <timestamp>/ folder.",
+)
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the cell, cameras and person.")
+def demo(quick: bool, out_root: Path, seed: int) -> None:
+    """Calibrate, register, and reproduce a demonstrated trajectory in the simulated cell; write a report."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from visuoteach.experiments.demo import STAGES, DemoConfig, run_demo
+
+    config = DemoConfig.quick(seed) if quick else DemoConfig(seed=seed)
+    columns = [
+        SpinnerColumn(),
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.fields[step]}"),
+        TimeElapsedColumn(),
+    ]
+    with Progress(*columns, console=console, transient=False) as progress:
+        task = progress.add_task("starting", total=len(STAGES), step="")
+
+        def on_stage(name: str, index: int, total: int) -> None:
+            progress.update(task, description=f"stage {index + 1}/{total}: {name}", completed=index, step="")
+
+        def on_step(text: str) -> None:
+            progress.update(task, step=text)
+
+        result = run_demo(
+            out_root, config, command=" ".join(["visuoteach", *sys.argv[1:]]), on_stage=on_stage, on_step=on_step
+        )
+        progress.update(task, completed=len(STAGES), description="done", step="")
+    console.print(_render_summary(result.summary))
+    console.print(f"run folder: {result.run_dir}  (report.html, summary.json, replay.rrd, recordings/)")
