@@ -33,3 +33,14 @@ def test_frames_and_grasps(rng):
     # Primitive 4 barely moves: both drivers are static holds in the mandrel frame.
     st4 = object_centric(d, segs[3], G[3])
     assert st4["A"].static and st4["B"].static and st4["A"].frame == "mandrel"
+
+
+def test_missing_grasp_is_an_error(rng):
+    import pytest
+
+    from visuoteach.errors import InvalidInputError
+
+    d = sewing_demo(rng, n_per_primitive=40)
+    d = d.with_metadata(grasps=[])
+    with pytest.raises(InvalidInputError, match=r"no grasp T_tool_object for holder 'A' at t=1\.000 s"):
+        grasps(d, segment(d))

@@ -76,6 +76,7 @@ from typing import Any
 import numpy as np
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from rosbags.typesys.store import Typestore
 
 from visuoteach.demo.events import ToolEvent
 from visuoteach.errors import DataNotFoundError, InvalidInputError, VisuoteachError
@@ -121,10 +122,10 @@ def pose_topic(tool: str) -> str:
     return f"/tools/{tool}/pose"
 
 
-_TYPESTORE = None
+_TYPESTORE: Typestore | None = None
 
 
-def typestore():
+def typestore() -> Typestore:
     """The ROS 2 Jazzy type store of ``rosbags`` with ``visuoteach_msgs/msg/ToolEvent`` registered."""
     global _TYPESTORE
     if _TYPESTORE is None:

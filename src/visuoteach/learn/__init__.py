@@ -1,6 +1,7 @@
 """Learning: DTW alignment, GMM with cross-validated K, GMR, the speed schedule, the task model."""
 
 from visuoteach.learn.align import Alignment, align, choose_reference, warp_to
+from visuoteach.learn.evaluate import HeldOutError, held_out_error, leave_one_out
 from visuoteach.learn.features import TangentChart
 from visuoteach.learn.gmm import GMM, GMMFit, fit_gmm
 from visuoteach.learn.gmr import GMR
@@ -12,6 +13,7 @@ __all__ = [
     "GMR",
     "Alignment",
     "GMMFit",
+    "HeldOutError",
     "PrimitiveModel",
     "SpeedSchedule",
     "SpeedThresholds",
@@ -23,6 +25,8 @@ __all__ = [
     "choose_reference",
     "fit_gmm",
     "fit_task",
+    "held_out_error",
+    "leave_one_out",
     "sampling_ratio",
     "speed_schedule",
     "spread",

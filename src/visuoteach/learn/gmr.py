@@ -45,9 +45,24 @@ class GMR:
         self._b = b
         self._a = m[:, 1:] - b * m[:, :1]
         self._C = S[:, 1:, 1:] - b[:, :, None] * S[:, None, 0, 1:]
-        self._Cf = self._C.reshape(len(w), -1).copy()
         self._half_inv_var = 0.5 * self._inv_var
-        self._shape = self._C.shape[1:]
+        d = self.n_outputs
+        # For query(): sum_k h_k (C_k + m_k m_k^T) and sum_k h_k m_k with m_k = a_k + b_k t are one product
+        # [h, t h, t^2 h] @ Q, Q stacking the coefficients of 1, t and t^2. Outputs are centred on c first
+        # so that E[x x^T] - m m^T does not cancel digits.
+        self._c = np.average(m[:, 1:], axis=0, weights=w)
+        a_c = self._a - self._c
+        outer = lambda u, v: (u[:, :, None] * v[:, None, :]).reshape(len(w), d * d)  # noqa: E731
+        self._Q = np.vstack(
+            [
+                np.hstack([self._C.reshape(len(w), -1) + outer(a_c, a_c), a_c]),
+                np.hstack([outer(a_c, b) + outer(b, a_c), b]),
+                np.hstack([outer(b, b), np.zeros_like(b)]),
+            ]
+        )
+        self._dd = d * d
+        self._shape = (d, d)
+        self._mu_t3 = np.tile(self._mu_t, 3)
         self._single = len(w) == 1
 
     def predict(self, t: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -68,13 +83,13 @@ class GMR:
 
     def query(self, t: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """One input: conditional mean ``(d,)`` and covariance ``(d, d)``; the fast path for control loops."""
-        M = self._a + t * self._b
         if self._single:
-            return M[0], self._C[0]
+            return self._a[0] + t * self._b[0], self._C[0]
         dt = t - self._mu_t
         lw = self._log_c - self._half_inv_var * (dt * dt)
         h = np.exp(lw - lw.max())
         h /= h.sum()
-        mean = h @ M
-        D = M - mean
-        return mean, (h @ self._Cf).reshape(self._shape) + (D.T * h) @ D
+        v = np.concatenate((h, t * h, (t * t) * h)) @ self._Q
+        mean = v[self._dd :]
+        cov = v[: self._dd].reshape(self._shape) - np.outer(mean, mean)
+        return mean + self._c, cov
