@@ -35,6 +35,7 @@ def test_sewing_model(sewing):
     assert all(p.streams["mandrel"].static for p in model.primitives)
     # B's grasp, found at the hand-over in each demo, averages to the true one.
     g = p3.streams["B"].T_tool_subject
+    np.testing.assert_allclose(p3.streams["B"].T_frame_tool @ g, p3.streams["B"].T, atol=1e-12)
     assert se3.translation_distance(g, T_B_NEEDLE) < 2e-4 and se3.rotation_angle(g, T_B_NEEDLE) < 3e-3
     # In primitive 1, B's reference approaches its grasp on the needle, inv(T_B_needle): with four
     # demonstrations whose start poses vary in all six dimensions grouped CV keeps few components, so the

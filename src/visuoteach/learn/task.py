@@ -151,6 +151,11 @@ class StreamModel:
         """Reference poses ``T_frame_subject`` at :attr:`s`, shape ``(n, 4, 4)``."""
         return self.chart.to_poses(self.mean)
 
+    @property
+    def T_frame_tool(self) -> NDArray[np.float64]:
+        """The tool's own reference pose in :attr:`frame`, ``T_frame_subject @ inv(T_tool_subject)``, ``(n, 4, 4)``."""
+        return self.T @ se3.inv(self.T_tool_subject)
+
     def at(self, s: NDArray[np.float64] | float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Reference poses ``(m, 4, 4)`` and covariances ``(m, 6, 6)`` at phases ``s`` (by GMR)."""
         mean, cov = self.gmr.predict(np.clip(np.atleast_1d(s), 0.0, 1.0))
