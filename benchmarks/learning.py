@@ -28,6 +28,17 @@ from visuoteach.demo.synthetic import sewing_demos
 from visuoteach.learn import GMR, fit_gmm, fit_task
 
 
+def _cpu_s(fn, repeat: int = 3) -> float:
+    """Median CPU time of this process for one call (s): less sensitive than wall time to other
+    processes sharing the two cores (the helpers' machine often runs at a load of 4-8)."""
+    out = []
+    for _ in range(repeat):
+        t0 = time.process_time()
+        fn()
+        out.append(time.process_time() - t0)
+    return sorted(out)[len(out) // 2]
+
+
 def _stream_data(model):
     """The GMM inputs of every moving stream: X = [s, features], groups = demo index."""
     out = []
@@ -81,21 +92,33 @@ def main(quick: bool = False) -> None:
             return [fit_gmm(X, g) for X, g in data]
 
         ours_gmm = median_time_s(gmm_only, repeat=repeat)
-        print(f"fit_task, whole pipeline, full scan K 1..10            median {full:.2f} s")
-        print(f"fit_task, default early stop (k_patience=3)            median {early:.2f} s   same K: {same_k}")
-        print(f"GMM selection alone (all streams, K 1..10 x 5 folds)  median {ours_gmm:.2f} s")
+        cpu_full = _cpu_s(lambda: fit_task(demos, k_patience=None), repeat)
+        cpu_early = _cpu_s(lambda: fit_task(demos), repeat)
+        print(f"fit_task, whole pipeline, full scan K 1..10      wall {full:.2f} s   cpu {cpu_full:.2f} s")
+        print(
+            f"fit_task, default early stop (k_patience=3)      wall {early:.2f} s   cpu {cpu_early:.2f} s"
+            f"   same K: {same_k}"
+        )
+        print(f"GMM selection alone (all streams, K 1..10, 5 folds) wall {ours_gmm:.2f} s")
         sub = data if not quick else data[:2]
-        t0 = time.perf_counter()
-        for X, g in sub:
-            _cv_with(_sk_fit_score, X, g)
-        sk = (time.perf_counter() - t0) * len(data) / len(sub)
-        t0 = time.perf_counter()
-        for X, g in sub:
-            _cv_with(_gmr_fit_score, X, g)
-        gm = (time.perf_counter() - t0) * len(data) / len(sub)
-        tag = "" if not quick else f" (measured on {len(sub)} of {len(data)} streams, scaled)"
-        print(f"scikit-learn GaussianMixture, same fits{tag}: {sk:.2f} s   ratio x{sk / ours_gmm:.1f}")
-        print(f"gmr library GMM.from_samples, same fits{tag}:  {gm:.2f} s   ratio x{gm / ours_gmm:.1f}")
+        # Ours again right before each baseline, so the ratio compares like with like under varying load.
+        for name, fs in (
+            ("scikit-learn GaussianMixture", _sk_fit_score),
+            ("gmr library GMM.from_samples", _gmr_fit_score),
+        ):
+            t0, c0 = time.perf_counter(), time.process_time()
+            for X, g in sub:
+                _cv_with(fs, X, g)
+            scale = len(data) / len(sub)
+            base_wall, base_cpu = (time.perf_counter() - t0) * scale, (time.process_time() - c0) * scale
+            c0 = time.process_time()
+            gmm_only()
+            ours_cpu = time.process_time() - c0
+            tag = "" if not quick else f" ({len(sub)} of {len(data)} streams, scaled)"
+            print(
+                f"{name}, same fits{tag}: wall {base_wall:.2f} s, cpu {base_cpu:.2f} s;"
+                f" ours cpu {ours_cpu:.2f} s; ratio (cpu) x{base_cpu / ours_cpu:.1f}"
+            )
 
         # 2. One GMR step.
         st = max((s for p in model.primitives for s in p.streams.values()), key=lambda s: s.k)
