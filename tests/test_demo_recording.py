@@ -107,6 +107,8 @@ def test_bad_input(tmp_path, rng):
             rec.write_pose(ToolPose(0.0, "A", np.full((4, 4), np.nan), "detected"))
         with pytest.raises(InvalidInputError, match="unknown tool"):
             rec.write_pose(ToolPose(0.0, "C", np.eye(4), "detected"))
+    with pytest.raises(InvalidInputError, match="topic tokens"):
+        Recorder(tmp_path / "o", tools=["needle driver"])
     with pytest.raises(InvalidInputError, match="exists"):
         Recorder(tmp_path / "n", tools=["A"])
     with pytest.raises(FileNotFoundError, match="nope"):

@@ -68,6 +68,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import struct
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -110,6 +111,7 @@ string tool
 uint8 state
 """
 _POSE_TYPE = "geometry_msgs/msg/PoseStamped"
+_TOPIC_TOKEN = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
 _STRING_TYPE = "std_msgs/msg/String"
 
 
@@ -161,7 +163,7 @@ class Recorder:
     path : path
         The bag directory to create (must not exist).
     tools : sequence of str
-        Every tool that will write poses.
+        Every tool that will write poses; names are ROS topic tokens (a letter, then letters, digits, _).
     metadata : dict, optional
         Metadata as described in the module docstring (``tools`` is filled in from ``tools``).
     chunk_period_s : float
@@ -187,6 +189,11 @@ class Recorder:
         tools = list(tools)
         if not tools or len(set(tools)) != len(tools) or not all(isinstance(t, str) and t for t in tools):
             raise InvalidInputError(f"recording {self.path}: tools must be distinct non-empty names, got {tools}")
+        bad = [t for t in tools if not _TOPIC_TOKEN.fullmatch(t)]
+        if bad:
+            raise InvalidInputError(
+                f"recording {self.path}: tool names {bad} cannot be ROS topic tokens (letters, digits, '_')"
+            )
         if self.path.exists():
             raise InvalidInputError(f"recording {self.path}: already exists, not overwriting")
         meta = {"schema": SCHEMA_NAME, "version": SCHEMA_VERSION, **_jsonable(dict(metadata or {}))}
