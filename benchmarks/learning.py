@@ -127,6 +127,10 @@ def main(quick: bool = False) -> None:
         oracle = GmrGMM(gmm.n_components, priors=gmm.weights, means=gmm.means, covariances=gmm.covariances)
         x = np.array([0.37])
         print(f"GMR one step, K = {gmm.n_components}, 6 outputs:")
+        c0 = time.process_time()
+        for _ in range(20000):
+            ours.query(0.37)
+        print(f"GMR.query cpu time per call: {(time.process_time() - c0) / 20000 * 1e6:.1f} us")
         report(
             "GMR.query (mean + 6x6 cov)",
             median_time_s(lambda: ours.query(0.37), repeat=200, number=50),

@@ -47,3 +47,6 @@ def test_far_from_every_component_is_finite(rng):
     mean, cov = GMR(g).predict([1e3, -1e3])
     assert np.all(np.isfinite(mean)) and np.all(np.isfinite(cov))
     assert np.all(np.linalg.eigvalsh(cov) > 0)
+    qm, qc = GMR(g).query(1e3)  # the fast path falls back to the shifted weights
+    np.testing.assert_allclose(qm, mean[0], atol=1e-9)
+    np.testing.assert_allclose(qc, cov[0], atol=1e-9)

@@ -62,34 +62,43 @@ class GMR:
         )
         self._dd = d * d
         self._shape = (d, d)
-        self._mu_t3 = np.tile(self._mu_t, 3)
+        # log h_k(t) + const = alpha_k + beta_k t + gamma_k t^2.
+        self._abg = np.vstack(
+            [
+                self._log_c - self._half_inv_var * self._mu_t**2,
+                2.0 * self._half_inv_var * self._mu_t,
+                -self._half_inv_var,
+            ]
+        )
         self._single = len(w) == 1
 
     def predict(self, t: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Conditional mean ``(m, d)`` and covariance ``(m, d, d)`` at inputs ``t`` ``(m,)``."""
         t = np.atleast_1d(np.asarray(t, dtype=float))
-        M = self._a[None] + t[:, None, None] * self._b[None]  # (m, K, d)
         if self._single:
-            return M[:, 0], np.broadcast_to(self._C[0], (len(t), *self._C.shape[1:])).copy()
+            mean = self._a[0] + t[:, None] * self._b[0]
+            return mean, np.broadcast_to(self._C[0], (len(t), *self._C.shape[1:])).copy()
         dt = t[:, None] - self._mu_t[None]
-        lw = self._log_c[None] - 0.5 * dt * dt * self._inv_var[None]
-        lw -= lw.max(axis=1, keepdims=True)
-        h = np.exp(lw)
+        lw = self._log_c[None] - self._half_inv_var[None] * (dt * dt)
+        h = np.exp(lw - lw.max(axis=1, keepdims=True))
         h /= h.sum(axis=1, keepdims=True)
-        mean = np.einsum("mk,mkd->md", h, M)
-        D = M - mean[:, None, :]
-        cov = np.einsum("mk,kde->mde", h, self._C) + np.einsum("mk,mkd,mke->mde", h, D, D)
-        return mean, cov
+        v = np.hstack([h, t[:, None] * h, (t * t)[:, None] * h]) @ self._Q  # (m, d*d + d)
+        mean = v[:, self._dd :]
+        cov = v[:, : self._dd].reshape(len(t), *self._shape) - mean[:, :, None] * mean[:, None, :]
+        return mean + self._c, cov
 
     def query(self, t: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """One input: conditional mean ``(d,)`` and covariance ``(d, d)``; the fast path for control loops."""
         if self._single:
             return self._a[0] + t * self._b[0], self._C[0]
-        dt = t - self._mu_t
-        lw = self._log_c - self._half_inv_var * (dt * dt)
-        h = np.exp(lw - lw.max())
-        h /= h.sum()
-        v = np.concatenate((h, t * h, (t * t) * h)) @ self._Q
+        tv = np.array((1.0, t, t * t))
+        h = np.exp(tv @ self._abg)
+        total = h.sum()
+        if not 0.0 < total < np.inf:  # far outside every component: the max-shifted weights of predict()
+            mean, cov = self.predict([t])
+            return mean[0], cov[0]
+        v = np.multiply.outer(tv, h).ravel() @ self._Q
+        v /= total
         mean = v[self._dd :]
         cov = v[: self._dd].reshape(self._shape) - np.outer(mean, mean)
         return mean + self._c, cov
