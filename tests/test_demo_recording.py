@@ -136,3 +136,15 @@ def test_nan_pose_in_file_is_reported(tmp_path):
     rec.close()
     with pytest.raises(RecordingError, match=r"nan: NaN pose for tool 'A' at t=0\.500000 s"):
         read_recording(tmp_path / "nan")
+
+
+def test_quaternion_of_the_hot_path_matches_scipy(rng):
+    from visuoteach.demo.recording import _quat_xyzw
+
+    R = Rotation.random(500, random_state=7).as_matrix()
+    R[:4] = Rotation.from_rotvec([[np.pi, 0, 0], [0, np.pi, 0], [0, 0, np.pi], [0, 0, 0]]).as_matrix()
+    for Ri in R:
+        q = np.array(_quat_xyzw(se3.make(Ri)))
+        ref = Rotation.from_matrix(Ri).as_quat(canonical=True)
+        assert min(np.abs(q - ref).max(), np.abs(q + ref).max()) < 1e-12
+        np.testing.assert_allclose(Rotation.from_quat(q).as_matrix(), Ri, atol=1e-12)

@@ -137,6 +137,34 @@ def typestore() -> Typestore:
     return _TYPESTORE
 
 
+_EYE3 = np.eye(3)
+
+
+def _quat_xyzw(T: np.ndarray) -> tuple[float, float, float, float]:
+    """Unit quaternion (x, y, z, w), w >= 0, of the rotation block of ``T`` (Shepperd's method).
+
+    Written here for the recorder's hot path: ``Rotation.from_matrix`` costs about 0.1 ms for a single
+    matrix, which capped recording at a few thousand poses per second; this is a few microseconds.
+    """
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = T[:3, :3].tolist()
+    tr = m00 + m11 + m22
+    if tr > 0.0:
+        k = 2.0 * math.sqrt(tr + 1.0)
+        q = ((m21 - m12) / k, (m02 - m20) / k, (m10 - m01) / k, 0.25 * k)
+    elif m00 > m11 and m00 > m22:
+        k = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        q = (0.25 * k, (m01 + m10) / k, (m02 + m20) / k, (m21 - m12) / k)
+    elif m11 > m22:
+        k = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        q = ((m01 + m10) / k, 0.25 * k, (m12 + m21) / k, (m02 - m20) / k)
+    else:
+        k = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+        q = ((m02 + m20) / k, (m12 + m21) / k, 0.25 * k, (m10 - m01) / k)
+    n = math.sqrt(sum(c * c for c in q))
+    sign = -1.0 if q[3] < 0.0 else 1.0
+    return (sign * q[0] / n, sign * q[1] / n, sign * q[2] / n, sign * q[3] / n)
+
+
 def _stamp_ns(t: float, what: str) -> int:
     if not math.isfinite(t) or t < 0:
         raise InvalidInputError(f"{what}: time must be finite and >= 0 s, got {t}")
@@ -251,10 +279,12 @@ class Recorder:
             raise InvalidInputError(f"recording {self.path}: pose for unknown tool {pose.tool!r} (tools {self.tools})")
         if not pose.ok:
             return
-        T = se3.as_pose(pose.T_cam_tool, f"recording {self.path}: pose of {pose.tool!r} at t={pose.t:.6f} s")
+        T = np.asarray(pose.T_cam_tool, dtype=float)
+        if T.shape != (4, 4) or not np.isfinite(T).all() or np.abs(T[:3, :3].T @ T[:3, :3] - _EYE3).max() > 1e-6:
+            se3.as_pose(T, f"recording {self.path}: pose of {pose.tool!r} at t={pose.t:.6f} s")  # raises, says why
         ns = _stamp_ns(pose.t, f"recording {self.path}: pose of {pose.tool!r}")
         self._before_write(pose.t, ns)
-        x, y, z, w = se3.to_quat(T)
+        x, y, z, w = _quat_xyzw(T)
         msg = self._Pose(
             header=self._Header(stamp=self._time(ns), frame_id=self._frame(pose.tool)),
             pose=self._PoseMsg(
