@@ -13,8 +13,9 @@ storage, written by ``rosbags`` with its ROS 2 Jazzy type store and no compressi
         metadata.yaml        rosbag2 bag information (written on close)
         NAME.mcap            the messages (MCAP, profile "ros2", CDR-encoded messages)
 
-Foxglove and ``ros2 bag`` open it as it is; the ``mcap`` and ``mcap-ros2-support`` Python packages read
-``NAME.mcap`` without ROS installed.
+Standard message types and rosbag2 v8 metadata are what Foxglove and ``ros2 bag`` read (not checked here,
+no ROS installed); the tests read ``NAME.mcap`` back with the ``mcap`` and ``mcap-ros2-support`` Python
+packages, including our own event message from the schema stored in the file.
 
 Topics
 ------
