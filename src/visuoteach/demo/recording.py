@@ -13,8 +13,9 @@ storage, written by ``rosbags`` with its ROS 2 Jazzy type store and no compressi
         metadata.yaml        rosbag2 bag information (written on close)
         NAME.mcap            the messages (MCAP, profile "ros2", CDR-encoded messages)
 
-Foxglove and ``ros2 bag`` open it as it is; the ``mcap`` and ``mcap-ros2-support`` Python packages read
-``NAME.mcap`` without ROS installed.
+Standard message types and rosbag2 v8 metadata are what Foxglove and ``ros2 bag`` read (not checked here,
+no ROS installed); the tests read ``NAME.mcap`` back with the ``mcap`` and ``mcap-ros2-support`` Python
+packages, including our own event message from the schema stored in the file.
 
 Topics
 ------
@@ -68,6 +69,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import struct
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -76,6 +78,7 @@ from typing import Any
 import numpy as np
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from rosbags.typesys.store import Typestore
 
 from visuoteach.demo.events import ToolEvent
 from visuoteach.errors import DataNotFoundError, InvalidInputError, VisuoteachError
@@ -109,6 +112,7 @@ string tool
 uint8 state
 """
 _POSE_TYPE = "geometry_msgs/msg/PoseStamped"
+_TOPIC_TOKEN = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
 _STRING_TYPE = "std_msgs/msg/String"
 
 
@@ -121,10 +125,10 @@ def pose_topic(tool: str) -> str:
     return f"/tools/{tool}/pose"
 
 
-_TYPESTORE = None
+_TYPESTORE: Typestore | None = None
 
 
-def typestore():
+def typestore() -> Typestore:
     """The ROS 2 Jazzy type store of ``rosbags`` with ``visuoteach_msgs/msg/ToolEvent`` registered."""
     global _TYPESTORE
     if _TYPESTORE is None:
@@ -132,6 +136,34 @@ def typestore():
         ts.register(get_types_from_msg(TOOL_EVENT_MSG, TOOL_EVENT_TYPE))
         _TYPESTORE = ts
     return _TYPESTORE
+
+
+_EYE3 = np.eye(3)
+
+
+def _quat_xyzw(T: np.ndarray) -> tuple[float, float, float, float]:
+    """Unit quaternion (x, y, z, w), w >= 0, of the rotation block of ``T`` (Shepperd's method).
+
+    Written here for the recorder's hot path: ``Rotation.from_matrix`` costs about 0.1 ms for a single
+    matrix, which capped recording at a few thousand poses per second; this is a few microseconds.
+    """
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = T[:3, :3].tolist()
+    tr = m00 + m11 + m22
+    if tr > 0.0:
+        k = 2.0 * math.sqrt(tr + 1.0)
+        q = ((m21 - m12) / k, (m02 - m20) / k, (m10 - m01) / k, 0.25 * k)
+    elif m00 > m11 and m00 > m22:
+        k = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        q = (0.25 * k, (m01 + m10) / k, (m02 + m20) / k, (m21 - m12) / k)
+    elif m11 > m22:
+        k = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        q = ((m01 + m10) / k, 0.25 * k, (m12 + m21) / k, (m02 - m20) / k)
+    else:
+        k = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+        q = ((m02 + m20) / k, (m12 + m21) / k, 0.25 * k, (m10 - m01) / k)
+    n = math.sqrt(sum(c * c for c in q))
+    sign = -1.0 if q[3] < 0.0 else 1.0
+    return (sign * q[0] / n, sign * q[1] / n, sign * q[2] / n, sign * q[3] / n)
 
 
 def _stamp_ns(t: float, what: str) -> int:
@@ -160,7 +192,7 @@ class Recorder:
     path : path
         The bag directory to create (must not exist).
     tools : sequence of str
-        Every tool that will write poses.
+        Every tool that will write poses; names are ROS topic tokens (a letter, then letters, digits, _).
     metadata : dict, optional
         Metadata as described in the module docstring (``tools`` is filled in from ``tools``).
     chunk_period_s : float
@@ -186,6 +218,11 @@ class Recorder:
         tools = list(tools)
         if not tools or len(set(tools)) != len(tools) or not all(isinstance(t, str) and t for t in tools):
             raise InvalidInputError(f"recording {self.path}: tools must be distinct non-empty names, got {tools}")
+        bad = [t for t in tools if not _TOPIC_TOKEN.fullmatch(t)]
+        if bad:
+            raise InvalidInputError(
+                f"recording {self.path}: tool names {bad} cannot be ROS topic tokens (letters, digits, '_')"
+            )
         if self.path.exists():
             raise InvalidInputError(f"recording {self.path}: already exists, not overwriting")
         meta = {"schema": SCHEMA_NAME, "version": SCHEMA_VERSION, **_jsonable(dict(metadata or {}))}
@@ -243,10 +280,12 @@ class Recorder:
             raise InvalidInputError(f"recording {self.path}: pose for unknown tool {pose.tool!r} (tools {self.tools})")
         if not pose.ok:
             return
-        T = se3.as_pose(pose.T_cam_tool, f"recording {self.path}: pose of {pose.tool!r} at t={pose.t:.6f} s")
+        T = np.asarray(pose.T_cam_tool, dtype=float)
+        if T.shape != (4, 4) or not np.isfinite(T).all() or np.abs(T[:3, :3].T @ T[:3, :3] - _EYE3).max() > 1e-6:
+            se3.as_pose(T, f"recording {self.path}: pose of {pose.tool!r} at t={pose.t:.6f} s")  # raises, says why
         ns = _stamp_ns(pose.t, f"recording {self.path}: pose of {pose.tool!r}")
         self._before_write(pose.t, ns)
-        x, y, z, w = se3.to_quat(T)
+        x, y, z, w = _quat_xyzw(T)
         msg = self._Pose(
             header=self._Header(stamp=self._time(ns), frame_id=self._frame(pose.tool)),
             pose=self._PoseMsg(
