@@ -33,7 +33,7 @@ def test_dtw_errors_ignore_timing_and_measure_offsets():
 
 def test_demonstrated_reference_is_the_seeded_approach():
     t, T = demonstrated_reference(seed=0)
-    t2, T2 = demonstrated_reference(seed=0)
+    _, T2 = demonstrated_reference(seed=0)
     np.testing.assert_array_equal(T, T2)
     assert t[0] == 0.0 and 1.0 < t[-1] < 4.0 and np.all(np.diff(t) > 0)
     # It ends at the entry slot: much closer to the mandrel axis than it starts.
