@@ -103,6 +103,8 @@ class TrialResult:
         The executor finished without an abort.
     reason : str or None
         The abort reason otherwise.
+    detail : str
+        The executor's account of an abort (empty when ok).
     """
 
     servo: bool
@@ -114,6 +116,7 @@ class TrialResult:
     duration_s: float
     ok: bool
     reason: str | None
+    detail: str = ""
 
 
 @dataclass(frozen=True)
@@ -240,15 +243,16 @@ def run_trajectory_trials(
         n = min(len(truth), len(trace.t))
         out = res.outcomes[0]
         if n < 2:
-            return TrialResult(servo, registration, speed, nan, nan, nan, 0.0, False, out.reason), np.empty((0, 4, 4))
+            failed = TrialResult(servo, registration, speed, nan, nan, nan, 0.0, False, out.reason, out.detail)
+            return failed, np.empty((0, 4, 4))
         win = _tracking_window(trace.T_cam_target[:n])
         step = max(1, round(cfg.sample_period_s / 1e-3))
         T_exec = se3.inv(T_world_cam) @ np.stack(truth[:n])[win][::step]
         dur = (win.stop - win.start) * 1e-3
         if len(T_exec) < 2:  # aborted before the reference moved: nothing to compare
-            return TrialResult(servo, registration, speed, nan, nan, nan, dur, False, out.reason), T_exec
+            return TrialResult(servo, registration, speed, nan, nan, nan, dur, False, out.reason, out.detail), T_exec
         et, er, emax = dtw_errors(T_cam_reference, T_exec)
-        return TrialResult(servo, registration, speed, et, er, emax, dur, out.ok, out.reason), T_exec
+        return TrialResult(servo, registration, speed, et, er, emax, dur, out.ok, out.reason, out.detail), T_exec
 
     try:
         return _trials(session, source, cfg, run, frame_mandrel, t_ref, T_mandrel_tool, T_cam_reference, progress)

@@ -1,0 +1,56 @@
+"""The main job end to end: ``visuoteach demo --quick`` in the simulated cell (the integration test)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from visuoteach.cli import main
+from visuoteach.control.registration import load_registration
+from visuoteach.demo.recording import read_recording
+from visuoteach.vision.rigfile import load_rig
+
+
+@pytest.fixture(scope="module")
+def demo_run(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("runs")
+    assert main(["demo", "--quick", "-o", str(out)]) == 0
+    (run,) = list(out.iterdir())
+    return run
+
+
+def test_outputs_exist(demo_run):
+    for name in ("summary.json", "report.html", "rig.yaml", "registration.yaml", "replay.rrd"):
+        assert (demo_run / name).is_file(), name
+    doc = json.loads((demo_run / "summary.json").read_text())
+    assert doc["schema"] == "visuoteach.summary/1"
+    for fig in doc["figures"]:
+        assert (demo_run / fig).is_file()
+    assert len(list((demo_run / "calibration" / "left").glob("*.png"))) == 8
+    rig = load_rig(demo_run / "rig.yaml")
+    assert rig.rms_px < 0.5
+    assert set(load_registration(demo_run / "registration.yaml")) == {"A", "B", "C"}
+    rec = read_recording(demo_run / "recordings" / "trajectory")
+    assert len(rec.times["driver_a"]) > 100 and len(rec.times["mandrel"]) > 100
+
+
+def test_servoing_beats_open_loop_on_the_same_seeds(demo_run):
+    doc = json.loads((demo_run / "summary.json").read_text())
+    res = {k: v["value"] for k, v in doc["results"].items()}
+    servo = res["Task 1 servo translation error"]
+    assert servo < 1.0  # mm
+    assert servo < res["Task 1 open-loop error, task-region registration"]
+    assert res["Task 1 servo error, home registration"] < res["Task 1 open-loop error, home registration"]
+    trials = doc["sections"]["trajectory"]["trials"]
+    assert all(t["ok"] for t in trials), trials
+
+
+def test_replay_is_valid(demo_run):
+    exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+    proc = subprocess.run([exe, "rrd", "verify", str(demo_run / "replay.rrd")], capture_output=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
