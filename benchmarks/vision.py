@@ -93,8 +93,14 @@ def _sequence_poses(tool_name: str, t: float, phase: float = 0.0, speed: float =
         -0.02 + 0.02 * np.sin(0.7 * s * t + phase),
         0.3 + 0.02 * np.sin(0.5 * s * t),
     ]
-    rv = [1.5 + 0.3 * np.sin(0.8 * s * t + phase), 0.4 * np.sin(0.6 * s * t), 0.2 + 0.4 * s * t]
-    return se3.from_rotvec(rv, centre) @ se3.inv(tool.T_tool_body)
+    # A hand-held driver: the shaft roughly upright in the image, swinging and tilting (up to 0.4 rad),
+    # turning about its axis back and forth (+-1.6 rad: faces come and go), moving 3 cm at up to ~0.1 m/s.
+    R = (
+        Rotation.from_rotvec([1.5708 + 0.4 * np.sin(0.8 * s * t + phase), 0.0, 0.0])
+        * Rotation.from_rotvec([0.0, 0.3 * np.sin(0.6 * s * t), 0.0])
+        * Rotation.from_rotvec([0.0, 0.0, 1.6 * np.sin(0.35 * s * t + phase)])
+    )
+    return se3.make(R, centre) @ se3.inv(tool.T_tool_body)
 
 
 def render_sequence(names: list[str], n: int, seed: int = 0, fps: float = 30.0, speed: float = 3.0):

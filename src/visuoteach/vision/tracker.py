@@ -18,6 +18,11 @@ One :meth:`Tracker.step` per stereo frame:
 
 A tool with no detected or tracked marker but a recent pose is searched for where its prediction puts
 it (step 5 alone); its pose is then ``tracked``.
+
+When a tool was found in the previous frame, steps 4-5 take a fast path: one solve from the predicted
+pose, kept if it lands within 4 mm and 0.1 rad of the prediction with a good fit (the ambiguity was
+settled before, with all the evidence); otherwise the frame goes the full way. Per-frame state: the last
+two poses of each tool, each camera's corner tracks; :meth:`Tracker.reset` forgets it.
 """
 
 from __future__ import annotations
@@ -72,6 +77,9 @@ class TrackerConfig:
         Markers whose RMS reprojection error in the joint solve exceeds this are dropped.
     max_rms_px : float
         A solve whose final RMS exceeds this gives no pose.
+    max_position_sigma_m : float
+        Nor does one whose covariance puts the marker body's position uncertainty (root of the trace)
+        above this: a pose from a few oblique faces in one view, whose depth is poorly known.
     threads : int
         1: views processed in turn; 2: in two threads.
     """
@@ -89,6 +97,7 @@ class TrackerConfig:
     max_pose_age: int = 5
     max_marker_residual_px: float = 1.5
     max_rms_px: float = 1.5
+    max_position_sigma_m: float = 1e-3
     threads: int = 2
 
     def __post_init__(self) -> None:
@@ -436,7 +445,7 @@ class Tracker:
             return lost
         # Drop markers that disagree with the joint solution, then solve once more.
         best, best_obs = self._reject_outliers(ti, best, best_obs)
-        if best is None or best.rms_px > c.max_rms_px:
+        if best is None or best.rms_px > c.max_rms_px or self._body_sigma_m(ti, best) > c.max_position_sigma_m:
             self._lose(s)
             return lost
         detected = any(o.obs.source == "detected" for v in (0, 1) for o in best_obs[v])
@@ -452,6 +461,17 @@ class Tracker:
             n_corners=best.n_corners,
         )
         return pose, best_obs
+
+    def _body_sigma_m(self, ti: int, sol: PoseSolution) -> float:
+        """Standard deviation (m, root of the trace) of the marker body's position, from the covariance.
+
+        A pose from a few oblique faces in one view has a poorly known depth: this is how it shows.
+        """
+        b = self.tools[ti].T_tool_body[:3, 3]
+        J = np.zeros((3, 6))
+        J[:, :3] = np.eye(3)
+        J[:, 3:] = -np.array([[0.0, -b[2], b[1]], [b[2], 0.0, -b[0]], [-b[1], b[0], 0.0]])
+        return float(np.sqrt(max(np.trace(J @ sol.covariance @ J.T), 0.0)))
 
     def _weighted_solve(self, ti: int, obs: list[list[_Obs]], T0) -> PoseSolution | None:
         """Solve with each marker weighted by how squarely it faces its camera at pose T0.
