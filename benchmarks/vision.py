@@ -52,7 +52,7 @@ def accuracy(n: int, seed: int = 0) -> None:
     rng = np.random.default_rng(seed)
     tool = TOOLS["driver_a"]
     tracker = Tracker(RIG, [tool], TrackerConfig(threads=1))
-    et, er, lost, t_step = [], [], 0, []
+    et, er, lost, lost_facing, t_step = [], [], 0, 0, []
     for _ in range(n):
         R = Rotation.random(random_state=rng.integers(2**31)).as_matrix()
         centre = [0.05 + rng.uniform(-0.03, 0.03), rng.uniform(-0.03, 0.03), 0.3]
@@ -65,12 +65,22 @@ def accuracy(n: int, seed: int = 0) -> None:
         t_step.append(time.perf_counter() - t0)
         if not pose.ok:
             lost += 1
+            # Was any face turned towards a camera (within 60 degrees)?
+            for T_v in (T, RIG.T_right_left @ T):
+                Tm = T_v @ tool.T_tool_marker()
+                pos = Tm[:, :3, 3] / np.linalg.norm(Tm[:, :3, 3], axis=1, keepdims=True)
+                if np.max(-np.einsum("ni,ni->n", pos, Tm[:, :3, 2])) > 0.5:
+                    lost_facing += 1
+                    break
             continue
         e_t, e_r = _errors(pose.T_cam_tool, T, tool)
         et.append(e_t)
         er.append(e_r)
     et, er = np.array(et), np.array(er)
-    print(f"accuracy: {n} random poses, {len(et)} with a pose ({100 * len(et) / n:.1f} %; {lost} with no marker found)")
+    print(
+        f"accuracy: {n} random poses, {len(et)} with a pose ({100 * len(et) / n:.1f} %); {lost} without, of which"
+        f" {lost_facing} had a face within 60 deg of a camera's line of sight (the rest: all faces edge-on)"
+    )
     print(
         f"  translation median {np.median(et):.3f} mm (p95 {np.percentile(et, 95):.3f}, max {et.max():.2f});"
         f" rotation median {np.median(er):.3f} deg (p95 {np.percentile(er, 95):.2f}, max {er.max():.2f});"
