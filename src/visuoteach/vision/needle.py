@@ -152,7 +152,7 @@ def detect_needle_grasp(
     slip_rad: float = 0.5,
     tilt_rad: float = 0.35,
     band_px: float = 4.0,
-    sigma_px: float = 1.0,
+    sigma_px: float = 1.3,
     polarity: Literal["bright", "dark", "any"] = "bright",
     min_pixels: int = 8,
     grasp_sigma_m: float = 3e-4,
@@ -175,7 +175,8 @@ def detect_needle_grasp(
     band_px : float
         Half-width of the search band around the predicted arcs (pixels).
     sigma_px : float
-        Ridge filter scale (pixels).
+        Ridge filter scale (pixels): a little above the image blur (1.3 measured best on renders blurred
+        by 1.0-1.3 px, against 1.0 and 1.5).
     polarity : {"bright", "dark", "any"}
         The needle is brighter (polished steel under light) or darker than what is behind it.
     min_pixels : int
