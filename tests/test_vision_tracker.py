@@ -141,3 +141,31 @@ def test_bad_input():
         TrackerConfig(threads=3)
     with pytest.raises(InvalidInputError, match="no tools"):
         Tracker(RIG, [])
+
+
+def test_lens_distortion_is_handled(rng):
+    """Webcam-like barrel distortion: rendered through OpenCV's model, undone by the solve."""
+    cam = CameraModel(CAM.K, np.array([-0.25, 0.12, 0.001, -0.0005, 0.0]), CAM.image_size)
+    rig = StereoRig(cam, cam, RIG.T_right_left)
+    tracker = Tracker(rig, [DRIVER], TrackerConfig(threads=1))
+    naive = Tracker(RIG, [DRIVER], TrackerConfig(threads=1))  # the same images, distortion ignored
+    errs, errs_naive = [], []
+    for _ in range(12):
+        # Off-centre, where the distortion moves pixels by several pixels.
+        T = se3.from_rotvec([1.5 + rng.uniform(-0.3, 0.3), rng.uniform(-0.4, 0.4), rng.uniform(-1, 1)],
+                            [rng.choice([-0.08, 0.15]), rng.uniform(-0.07, 0.07), 0.3])  # fmt: skip
+        T = T @ se3.inv(DRIVER.T_tool_body)
+        style = RenderStyle(blur_sigma_px=1.1, noise_sigma=5.0)
+        tracker.reset()
+        naive.reset()
+        frame = _frame(*render_stereo(rig, [(DRIVER, T)], style, rng))
+        p, q = tracker.step(frame)[0], naive.step(frame)[0]
+        if p.ok:
+            errs.append(_body_errors(p.T_cam_tool, T, DRIVER)[0])
+        if q.ok:
+            errs_naive.append(_body_errors(q.T_cam_tool, T, DRIVER)[0])
+    shift = np.abs(cam.project([[0.08, 0.07, 0.3]]) - CAM.project([[0.08, 0.07, 0.3]])).max()
+    assert shift > 3.0  # the distortion matters at these positions
+    assert len(errs) >= 6
+    assert np.median(errs) < 0.2e-3
+    assert not errs_naive or np.median(errs_naive) > 3 * np.median(errs)

@@ -7,8 +7,9 @@ focus, motion) and noised like a webcam. Faces turned away from the camera are c
 so its visible faces never overlap. The needle is a thin bright arc, the driver's shaft a dark bar ending
 at the jaws.
 
-Pixel convention: OpenCV's, pixel ``(0, 0)``'s centre at coordinate ``(0, 0)``. The camera is an ideal
-pinhole (distortion is ignored by the renderer: pass cameras without distortion).
+Pixel convention: OpenCV's, pixel ``(0, 0)``'s centre at coordinate ``(0, 0)``. A camera with lens
+distortion is rendered as its ideal pinhole, then the image is resampled through OpenCV's distortion
+model (every distorted pixel looked up at its undistorted position), before the noise.
 """
 
 from __future__ import annotations
@@ -154,6 +155,21 @@ def _draw_polyline(img, camera: CameraModel, points_cam, radius_m: float, grey: 
     _composite(img, np.full(alpha.shape, float(grey)), alpha, x0, y0)
 
 
+_MAPS: dict[tuple, tuple[NDArray[np.float32], NDArray[np.float32]]] = {}
+
+
+def _distortion_maps(camera: CameraModel) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """For every pixel of the distorted image, where it falls in the ideal (undistorted) one."""
+    key = (camera.K.tobytes(), camera.dist.tobytes(), camera.image_size)
+    if key not in _MAPS:
+        w, h = camera.image_size
+        xs, ys = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+        grid = np.stack([xs.ravel(), ys.ravel()], axis=1)
+        ideal = camera.undistort_pixels(grid).reshape(h, w, 2).astype(np.float32)
+        _MAPS[key] = (ideal[..., 0].copy(), ideal[..., 1].copy())
+    return _MAPS[key]
+
+
 def render_image(
     camera: CameraModel,
     scene: list[tuple[ToolBody, NDArray[np.float64]]],
@@ -168,7 +184,7 @@ def render_image(
     Parameters
     ----------
     camera : CameraModel
-        The camera (its distortion is ignored).
+        The camera, with its lens distortion.
     scene : list of (ToolBody, ndarray (4, 4))
         Tools and their poses ``T_cam_tool`` in this camera's frame.
     style : RenderStyle
@@ -186,18 +202,22 @@ def render_image(
     rng = np.random.default_rng(rng)
     w, h = camera.image_size
     img = np.full((h, w), float(style.background))
+    pinhole = CameraModel(camera.K, np.zeros(5), camera.image_size)  # draw ideal, distort after
     for tool, T_cam_tool in scene:
         T_cam_tool = se3.as_pose(T_cam_tool, f"render: pose of {tool.name}")
         if shafts:
             z0 = tool.T_tool_body[2, 3] + (tool.prism.length_m / 2 if tool.prism else 0.0)
             line = np.stack([np.zeros(20), np.zeros(20), np.linspace(z0, -0.002, 20)], axis=1)
-            _draw_polyline(img, camera, se3.transform_points(T_cam_tool, line), 0.0015, 60.0, style)
-        _draw_faces(img, camera, tool, T_cam_tool, style)
+            _draw_polyline(img, pinhole, se3.transform_points(T_cam_tool, line), 0.0015, 60.0, style)
+        _draw_faces(img, pinhole, tool, T_cam_tool, style)
     if needle is not None:
         spec, T_cam_needle = needle
         pts = se3.transform_points(T_cam_needle, spec.points(200))
-        _draw_polyline(img, camera, pts, spec.wire_radius_m, 225.0, style)
+        _draw_polyline(img, pinhole, pts, spec.wire_radius_m, 225.0, style)
     img = img.astype(np.float32)
+    if np.any(camera.dist != 0):
+        mx, my = _distortion_maps(camera)
+        img = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     if style.motion_blur_px > 0:
         L = int(np.ceil(style.motion_blur_px)) | 1
         k = np.zeros((L, L), np.float32)
