@@ -165,38 +165,32 @@ def continuity(n: int) -> None:
 
 
 def throughput(n: int) -> None:
+    """The whole step for three tools, timed frame by frame interleaved with bare ``detectMarkers`` on the
+    same two images, so that the ratio holds however loaded the machine is."""
     names = ["driver_a", "driver_b", "mandrel"]
     frames, _ = render_sequence(names, n, seed=1)
     plain = _plain_detector()
-
-    def bare():
-        for f in frames:
-            plain.detectMarkers(f.left.image)
-            plain.detectMarkers(f.right.image)
-
-    results = {}
+    print(f"throughput: {n} stereo pairs, three tools (two 5-face drivers, an 8-face mandrel)")
     for threads in (1, 2):
         tracker = Tracker(RIG, [TOOLS[m] for m in names], TrackerConfig(threads=threads))
-        times, ok = [], 0
+        t_step, t_bare, ok = [], [], 0
         for f in frames:
             t0 = time.perf_counter()
             poses = tracker.step(f)
-            times.append(time.perf_counter() - t0)
+            t1 = time.perf_counter()
+            plain.detectMarkers(f.left.image)
+            plain.detectMarkers(f.right.image)
+            t2 = time.perf_counter()
+            t_step.append(t1 - t0)
+            t_bare.append(t2 - t1)
             ok += sum(p.ok for p in poses)
         tracker.close()
-        results[threads] = (float(np.median(times[5:])), ok / (3 * n))
-    t_bare = []
-    for _ in range(3):
-        t0 = time.perf_counter()
-        bare()
-        t_bare.append((time.perf_counter() - t0) / n)
-    tb = float(np.median(t_bare))
-    print(f"throughput: {n} stereo pairs, three tools (two 5-face drivers, an 8-face mandrel)")
-    for threads, (ts, share) in results.items():
+        ts, tb = float(np.median(t_step[5:])), float(np.median(t_bare[5:]))
+        ratio = float(np.median(np.array(t_step[5:]) / np.array(t_bare[5:])))
         print(
-            f"  Tracker.step, {threads} thread(s): median {1e3 * ts:.2f} ms = {1 / ts:.1f} pairs/s"
-            f" (poses for {100 * share:.1f} % of tool-frames); bare detectMarkers on both images"
-            f" {1e3 * tb:.2f} ms = {1 / tb:.1f} pairs/s; ratio step / detectMarkers {ts / tb:.2f}"
+            f"  {threads} thread(s): Tracker.step median {1e3 * ts:.2f} ms = {1 / ts:.1f} pairs/s (poses for"
+            f" {100 * ok / (3 * n):.1f} % of tool-frames); bare detectMarkers on both images {1e3 * tb:.2f} ms"
+            f" = {1 / tb:.1f} pairs/s; per-frame ratio step / detectMarkers, median {ratio:.2f}   [goal >= 60 pairs/s]"
         )
 
 
