@@ -111,3 +111,28 @@ def test_ecc_refuses_a_wrong_marker(rng):
     assert wrong is None or wrong[1] < 0.8
     rotated = ecc.refine(img, o.marker_id, np.roll(o.corners, 1, axis=0))
     assert rotated is None or rotated[1] < 0.8
+
+
+def test_upsampled_detection_finds_more_with_the_same_geometry(rng):
+    det, ecc = MarkerDetector(), EccRefiner(blur_sigma_px=1.3)
+    plain_n = up_n = 0
+    errs, errs_ecc = [], []
+    for cam, tool, T in _scene(rng, 10):
+        img = render_image(cam, [(tool, T)], RenderStyle(blur_sigma_px=1.3, noise_sigma=6.0), rng)
+        truth = {
+            m.id: cam.project(se3.transform_points(T, c))
+            for m, c in zip(tool.markers, tool.corners_tool(), strict=True)
+        }
+        plain = {o.marker_id: o.corners for o in det.detect(img)}
+        up = {o.marker_id: o.corners for o in det.detect(img, upsample=True)}
+        plain_n += len(plain)
+        up_n += len(up)
+        for i, c in up.items():
+            errs.append(np.linalg.norm(c - truth[i], axis=1))
+            refined = ecc.refine(img, i, c)
+            assert refined is not None
+            errs_ecc.append(np.linalg.norm(refined[0] - truth[i], axis=1))
+    assert up_n >= plain_n
+    # Mapped back to the image's pixels: a rough first guess that ECC makes exact.
+    assert np.median(errs) < 1.5  # as rough as ArUco at the image scale (1.2 px median on these renders)
+    assert np.median(errs_ecc) < 0.15

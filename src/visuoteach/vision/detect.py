@@ -136,6 +136,8 @@ class MarkerDetector:
         self,
         image: NDArray[np.uint8],
         rois: list[tuple[int, int, int, int]] | None = None,
+        *,
+        upsample: bool = False,
     ) -> list[MarkerObservation]:
         """Markers in an image, the whole image or only inside regions of interest.
 
@@ -144,6 +146,10 @@ class MarkerDetector:
         image : ndarray, shape (h, w) or (h, w, 3), uint8
         rois : list of (x0, y0, x1, y1), optional
             Pixel boxes (end exclusive) to search; merged where they overlap; the whole image if None.
+        upsample : bool
+            Search the whole image enlarged twice (bicubic): finds some small blurred markers the
+            detector misses at their size (a third of them on renders of 10 mm markers at 0.3 m), at
+            four times the cost; ``rois`` is then ignored.
 
         Returns
         -------
@@ -151,7 +157,14 @@ class MarkerDetector:
             One per marker id (if an id is found twice, the larger detection is kept).
         """
         gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-        if rois is None:
+        if upsample:
+            big = cv2.resize(gray, None, fx=2, fy=2, interpolation=cv2.INTER_CUBIC)
+            # Pixel centres: x_big = 2 x + 0.5, so x = (x_big - 0.5) / 2.
+            found = [
+                MarkerObservation(o.marker_id, (o.corners - 0.5) / 2.0, o.source)
+                for o in self._run(self._detector, big)
+            ]
+        elif rois is None:
             found = self._run(self._detector, gray)
         else:
             h, w = gray.shape

@@ -80,6 +80,9 @@ class TrackerConfig:
     max_position_sigma_m : float
         Nor does one whose covariance puts the marker body's position uncertainty (root of the trace)
         above this: a pose from a few oblique faces in one view, whose depth is poorly known.
+    upsample_when_empty : bool
+        When a whole-image search of a view finds no marker and nothing is being tracked there, search
+        it again enlarged twice (4x the cost, only then).
     threads : int
         1: views processed in turn; 2: in two threads.
     """
@@ -98,6 +101,7 @@ class TrackerConfig:
     max_marker_residual_px: float = 1.5
     max_rms_px: float = 1.5
     max_position_sigma_m: float = 1e-3
+    upsample_when_empty: bool = True
     threads: int = 2
 
     def __post_init__(self) -> None:
@@ -289,6 +293,10 @@ class Tracker:
         found: list[MarkerObservation] = []
         for d, det in self._detectors.items():
             found += [o for o in det.detect(gray, rois) if (d, o.marker_id) in self._owner]
+        if full and not found and not self._fb[v].ids and c.upsample_when_empty:
+            # Nothing in view and nothing to track: look again, harder (a cold start or a recovery).
+            for d, det in self._detectors.items():
+                found += [o for o in det.detect(gray, upsample=True) if (d, o.marker_id) in self._owner]
         seen = {o.marker_id for o in found}
         missing = [i for i in self._fb[v].ids if i not in seen]
         tracked = self._fb[v].track(gray, missing) if missing else []
