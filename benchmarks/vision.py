@@ -52,7 +52,7 @@ def accuracy(n: int, seed: int = 0) -> None:
     rng = np.random.default_rng(seed)
     tool = TOOLS["driver_a"]
     tracker = Tracker(RIG, [tool], TrackerConfig(threads=1))
-    et, er, lost, t_step = [], [], 0, []
+    et, er, lost, lost_facing, t_step = [], [], 0, 0, []
     for _ in range(n):
         R = Rotation.random(random_state=rng.integers(2**31)).as_matrix()
         centre = [0.05 + rng.uniform(-0.03, 0.03), rng.uniform(-0.03, 0.03), 0.3]
@@ -65,12 +65,22 @@ def accuracy(n: int, seed: int = 0) -> None:
         t_step.append(time.perf_counter() - t0)
         if not pose.ok:
             lost += 1
+            # Was any face turned towards a camera (within 60 degrees)?
+            for T_v in (T, RIG.T_right_left @ T):
+                Tm = T_v @ tool.T_tool_marker()
+                pos = Tm[:, :3, 3] / np.linalg.norm(Tm[:, :3, 3], axis=1, keepdims=True)
+                if np.max(-np.einsum("ni,ni->n", pos, Tm[:, :3, 2])) > 0.5:
+                    lost_facing += 1
+                    break
             continue
         e_t, e_r = _errors(pose.T_cam_tool, T, tool)
         et.append(e_t)
         er.append(e_r)
     et, er = np.array(et), np.array(er)
-    print(f"accuracy: {n} random poses, {len(et)} with a pose ({100 * len(et) / n:.1f} %; {lost} with no marker found)")
+    print(
+        f"accuracy: {n} random poses, {len(et)} with a pose ({100 * len(et) / n:.1f} %); {lost} without, of which"
+        f" {lost_facing} had a face within 60 deg of a camera's line of sight (the rest: all faces edge-on)"
+    )
     print(
         f"  translation median {np.median(et):.3f} mm (p95 {np.percentile(et, 95):.3f}, max {et.max():.2f});"
         f" rotation median {np.median(er):.3f} deg (p95 {np.percentile(er, 95):.2f}, max {er.max():.2f});"
@@ -93,8 +103,14 @@ def _sequence_poses(tool_name: str, t: float, phase: float = 0.0, speed: float =
         -0.02 + 0.02 * np.sin(0.7 * s * t + phase),
         0.3 + 0.02 * np.sin(0.5 * s * t),
     ]
-    rv = [1.5 + 0.3 * np.sin(0.8 * s * t + phase), 0.4 * np.sin(0.6 * s * t), 0.2 + 0.4 * s * t]
-    return se3.from_rotvec(rv, centre) @ se3.inv(tool.T_tool_body)
+    # A hand-held driver: the shaft roughly upright in the image, swinging and tilting (up to 0.4 rad),
+    # turning about its axis back and forth (+-1.6 rad: faces come and go), moving 3 cm at up to ~0.1 m/s.
+    R = (
+        Rotation.from_rotvec([1.5708 + 0.4 * np.sin(0.8 * s * t + phase), 0.0, 0.0])
+        * Rotation.from_rotvec([0.0, 0.3 * np.sin(0.6 * s * t), 0.0])
+        * Rotation.from_rotvec([0.0, 0.0, 1.6 * np.sin(0.35 * s * t + phase)])
+    )
+    return se3.make(R, centre) @ se3.inv(tool.T_tool_body)
 
 
 def render_sequence(names: list[str], n: int, seed: int = 0, fps: float = 30.0, speed: float = 3.0):
@@ -149,38 +165,32 @@ def continuity(n: int) -> None:
 
 
 def throughput(n: int) -> None:
+    """The whole step for three tools, timed frame by frame interleaved with bare ``detectMarkers`` on the
+    same two images, so that the ratio holds however loaded the machine is."""
     names = ["driver_a", "driver_b", "mandrel"]
     frames, _ = render_sequence(names, n, seed=1)
     plain = _plain_detector()
-
-    def bare():
-        for f in frames:
-            plain.detectMarkers(f.left.image)
-            plain.detectMarkers(f.right.image)
-
-    results = {}
+    print(f"throughput: {n} stereo pairs, three tools (two 5-face drivers, an 8-face mandrel)")
     for threads in (1, 2):
         tracker = Tracker(RIG, [TOOLS[m] for m in names], TrackerConfig(threads=threads))
-        times, ok = [], 0
+        t_step, t_bare, ok = [], [], 0
         for f in frames:
             t0 = time.perf_counter()
             poses = tracker.step(f)
-            times.append(time.perf_counter() - t0)
+            t1 = time.perf_counter()
+            plain.detectMarkers(f.left.image)
+            plain.detectMarkers(f.right.image)
+            t2 = time.perf_counter()
+            t_step.append(t1 - t0)
+            t_bare.append(t2 - t1)
             ok += sum(p.ok for p in poses)
         tracker.close()
-        results[threads] = (float(np.median(times[5:])), ok / (3 * n))
-    t_bare = []
-    for _ in range(3):
-        t0 = time.perf_counter()
-        bare()
-        t_bare.append((time.perf_counter() - t0) / n)
-    tb = float(np.median(t_bare))
-    print(f"throughput: {n} stereo pairs, three tools (two 5-face drivers, an 8-face mandrel)")
-    for threads, (ts, share) in results.items():
+        ts, tb = float(np.median(t_step[5:])), float(np.median(t_bare[5:]))
+        ratio = float(np.median(np.array(t_step[5:]) / np.array(t_bare[5:])))
         print(
-            f"  Tracker.step, {threads} thread(s): median {1e3 * ts:.2f} ms = {1 / ts:.1f} pairs/s"
-            f" (poses for {100 * share:.1f} % of tool-frames); bare detectMarkers on both images"
-            f" {1e3 * tb:.2f} ms = {1 / tb:.1f} pairs/s; ratio step / detectMarkers {ts / tb:.2f}"
+            f"  {threads} thread(s): Tracker.step median {1e3 * ts:.2f} ms = {1 / ts:.1f} pairs/s (poses for"
+            f" {100 * ok / (3 * n):.1f} % of tool-frames); bare detectMarkers on both images {1e3 * tb:.2f} ms"
+            f" = {1 / tb:.1f} pairs/s; per-frame ratio step / detectMarkers, median {ratio:.2f}   [goal >= 60 pairs/s]"
         )
 
 
