@@ -208,6 +208,8 @@ def _summary(command, cfg: DemoConfig, session, rig, regs, traj: TrajectoryResul
             results[f"Task 1 servo error at x{t.speed:g} speed"] = Result(
                 t.translation_error_m * mm, "mm", goal="<= 1.0 mm at x2" if t.speed == 2.0 else None
             )
+    results = {k: r for k, r in results.items() if np.isfinite(r.value)}
+    results["Task 1 aborted trials"] = Result(float(len(traj.failures())), "trials", goal="0")
     sections = {
         "calibration": {"rms_px": rig.rms_px, "pairs_used": rig.meta.get("pairs_used"), **rig_error(session)},
         "registration": {
@@ -223,6 +225,9 @@ def _summary(command, cfg: DemoConfig, session, rig, regs, traj: TrajectoryResul
         "trajectory": {
             "reference_duration_s": traj.reference_duration_s,
             "trials": [_trial_json(t) for t in traj.trials],
+            "aborts": [
+                f"{'servo' if t.servo else 'open loop'} x{t.speed:g}: {t.reason}: {t.detail}" for t in traj.failures()
+            ],
             "sweep": [_trial_json(t) for t in traj.sweep],
         },
     }
@@ -245,6 +250,7 @@ def _trial_json(t) -> dict:
         "duration_s": t.duration_s,
         "ok": t.ok,
         "reason": t.reason,
+        "detail": t.detail,
     }
 
 

@@ -37,6 +37,7 @@ __all__ = [
     "register_robots",
     "registration_error",
     "rig_error",
+    "wait_until_still",
 ]
 
 ProgressFn = Callable[[int, int], None]
@@ -181,10 +182,29 @@ def register_robots(
         tool = robot.tool
         if tool is None:
             continue
-        session.registrations[name] = register_robot(robot, session.clock, source, tool, n_poses=n_poses, seed=seed + i)
+        session.registrations[name] = register_robot(
+            robot, session.clock, source, tool, n_poses=n_poses, seed=seed + i, settle_s=settle_s
+        )
+        wait_until_still(session, [name])
         if progress is not None:
             progress(i + 1, len(names))
     return session.registrations
+
+
+def wait_until_still(session: Session, arms: Sequence[str] | None = None, timeout_s: float = 10.0) -> float:
+    """Let time pass until the arms' joints stop moving (a large joint move after a command can take
+    seconds at the joints' speed limits). Returns the time waited (s)."""
+    names = list(arms) if arms is not None else list(session.robots)
+    t0 = session.clock.now()
+    q = {n: session.robots[n].state().q for n in names}
+    while session.clock.now() - t0 < timeout_s:
+        session.clock.sleep_until(session.clock.now() + 0.05)
+        q_new = {n: session.robots[n].state().q for n in names}
+        still = all(np.max(np.abs(q_new[n] - q[n])) < 1e-6 for n in names)
+        q = q_new
+        if still:
+            break
+    return session.clock.now() - t0
 
 
 # -- measuring the set-up against the simulator's ground truth (experiments only) ------------------------

@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from visuoteach.control.executor import Executor
 from visuoteach.control.reference import PrimitiveReference, TaskReference, ToolTrack
 from visuoteach.errors import InvalidInputError
-from visuoteach.experiments.session import Session, VisionSource, register_robots
+from visuoteach.experiments.session import Session, VisionSource, register_robots, wait_until_still
 from visuoteach.geometry import se3
 from visuoteach.sim import demonstrate
 from visuoteach.sim.layout import T_WORLD_MANDREL
@@ -130,9 +130,14 @@ class TrajectoryResult:
     executed: dict[str, NDArray[np.float64]] = field(default_factory=dict)
 
     def mean(self, servo: bool, registration: str = "task", what: str = "translation_error_m") -> float:
-        """Mean of a figure over the demonstration-speed trials with or without servoing."""
-        vals = [getattr(t, what) for t in self.trials if t.servo == servo and t.registration == registration]
+        """Mean of a figure over the completed demonstration-speed trials with or without servoing (NaN if
+        none completed)."""
+        vals = [getattr(t, what) for t in self.trials if t.servo == servo and t.registration == registration and t.ok]
         return float(np.mean(vals)) if vals else float("nan")
+
+    def failures(self) -> list[TrialResult]:
+        """Trials (and sweep runs) the executor aborted."""
+        return [t for t in (*self.trials, *self.sweep) if not t.ok]
 
 
 def demonstrated_reference(
@@ -281,7 +286,8 @@ def _trials(session, source, cfg, run, frame_mandrel, t_ref, T_mandrel_tool, T_c
                 )
                 tr, T_exec = run(servo, 1.0, registration)
                 trials.append(tr)
-                executed.setdefault(f"{'servo' if servo else 'open loop'}, {registration} registration", T_exec)
+                if len(T_exec) >= 2:
+                    executed.setdefault(f"{'servo' if servo else 'open loop'}, {registration} registration", T_exec)
     sweep = []
     for speed in cfg.speeds:
         for servo in (True,) if cfg.sweep_servo_only else (True, False):
@@ -294,5 +300,5 @@ def _move_to(session: Session, source: VisionSource, cfg: TrajectoryConfig, T_ca
     """Bring the arm's tool to a camera-frame pose open loop (through the registration) and let it settle."""
     robot = session.robots[cfg.arm]
     robot.command_flange(se3.inv(session.T_cam_base(cfg.arm)) @ T_cam_tool @ se3.inv(robot.T_ee_tool))
-    session.clock.sleep_until(session.clock.now() + 2.0)
+    wait_until_still(session, [cfg.arm])
     source.poll()
