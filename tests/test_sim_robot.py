@@ -151,3 +151,22 @@ def test_arm_c_presents_each_slot_pair_where_the_first_one_was(cell):
         assert normal_angle < np.radians(0.5)
         assert robot.joint_limits[6, 0] < robot.state().q[6] < robot.joint_limits[6, 1]
     cell.set_arm_q("C", cell.arms["C"].q_home)
+
+
+def test_a_small_command_far_from_the_rest_posture_does_not_jump(cell, robot):
+    # A servo's small step must not make the IK snap the self-motion back to the rest posture: the joint
+    # servo's speed limits would turn that jump into a fast tool motion.
+    q = robot.state().q
+    rest = robot.rest_q.copy()
+    try:
+        robot.rest_q = q + np.array([0.6, -0.4, 0.6, 0.0, 0.5, 0.0, 0.0])
+        robot.command_flange(robot.state().T_base_ee @ se3.make(t=[1e-4, 0.0, 0.0]))
+        assert np.abs(cell.arm_target("A") - q).max() < 2e-3
+        # A programmed move without the bound follows the rest posture at once (as arm C's turn does).
+        robot.max_self_motion_step_rad = None
+        robot.command_flange(robot.state().T_base_ee)
+        assert np.abs(cell.arm_target("A") - q).max() > 1e-2
+    finally:
+        robot.rest_q = rest
+        robot.max_self_motion_step_rad = 2e-4
+        robot.command_joints(q)

@@ -211,6 +211,7 @@ def solve_ik(
     max_iter: int = 200,
     damping: float = 1e-3,
     nullspace_gain: float = 0.05,
+    max_step_rad: float | None = None,
     tol_m: float = 1e-6,
     tol_rad: float = 1e-5,
     q_rest: NDArray[np.float64] | None = None,
@@ -232,6 +233,9 @@ def solve_ik(
     q_rest : ndarray, shape (7,), optional
         Posture the redundant joint is pulled towards in the null space (the seed when None); a fixed
         rest posture keeps a long sequence of solves from drifting along the self-motion.
+    max_step_rad : float or None
+        Bound on the norm of the self-motion (null-space) step per iteration beyond the norm of the
+        iteration's task-space step (rad); None for no bound.
 
     Returns
     -------
@@ -260,8 +264,18 @@ def solve_ik(
         dq = J.T @ y
         # Null-space projector of the (undamped) Jacobian: pull towards the rest posture without moving
         # the flange.
+        # The self-motion step is bounded by max_step_rad plus this iteration's task step: a large move may
+        # reconfigure the arm freely, but a small servo command far from the rest posture drifts towards it
+        # over many commands instead of jumping at the first one (which the joint servo's speed limits would
+        # turn into a fast tool motion).
         pull = q_seed - q
-        dq += nullspace_gain * (pull - J.T @ np.linalg.solve(JJt + 1e-9 * np.eye(6), J @ pull))
+        ns = nullspace_gain * (pull - J.T @ np.linalg.solve(JJt + 1e-9 * np.eye(6), J @ pull))
+        if max_step_rad is not None:
+            limit = max_step_rad + float(np.linalg.norm(dq))
+            n_ns = float(np.linalg.norm(ns))
+            if n_ns > limit:
+                ns *= limit / n_ns
+        dq += ns
         q = q + dq
     _, q_best, ep, er = best
     return IKResult(q_best, ep, er, it)

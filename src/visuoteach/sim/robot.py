@@ -62,6 +62,9 @@ class SimRobot:
         self._model = self._arm.nominal
         self.ik_tol_m, self.ik_tol_rad = ik_tol_m, ik_tol_rad
         self.rest_q = cell.arm_q(arm)  # the redundancy is resolved towards the posture it starts in
+        # Bound on the self-motion per IK iteration (rad): far from rest_q, a servo's small pose commands
+        # drift the posture back slowly instead of jumping (None: no bound, for programmed moves).
+        self.max_self_motion_step_rad: float | None = 2e-4
         self._lo, self._hi = self._model.limits[:, 0].copy(), self._model.limits[:, 1].copy()
 
     @property
@@ -111,7 +114,10 @@ class SimRobot:
 
     def command_flange(self, T_base_ee: NDArray[np.float64]) -> None:
         T = se3.as_pose(T_base_ee, f"robot {self.name}: flange command")
-        res = solve_ik(self._model, T, self.cell.arm_target(self.name), q_rest=self.rest_q)
+        res = solve_ik(
+            self._model, T, self.cell.arm_target(self.name), q_rest=self.rest_q,
+            max_step_rad=self.max_self_motion_step_rad,
+        )  # fmt: skip
         if not res.ok(self.ik_tol_m, self.ik_tol_rad):
             raise UnreachableError(
                 f"robot {self.name}: flange pose out of reach (inverse kinematics residual "
@@ -221,7 +227,8 @@ def present_slot_pair(
     duration_s = max(duration_s, 1.6 * abs(delta) / robot.joint_speed_limits[6])
     n = max(1, round(duration_s * 1000))
     shift_now = float(D[2, 3])
-    rest = robot.rest_q.copy()
+    rest, bound = robot.rest_q.copy(), robot.max_self_motion_step_rad
+    robot.max_self_motion_step_rad = None  # the rest posture below moves with the turn: follow it at once
     try:
         for i in range(1, n + 1):
             s = i / n
@@ -236,3 +243,4 @@ def present_slot_pair(
             clock.sleep_until(t0 + i * 1e-3)
     finally:
         robot.rest_q = rest
+        robot.max_self_motion_step_rad = bound
