@@ -43,3 +43,10 @@ __all__ += [
     "refine_pose",
     "solve_tool_pose",
 ]
+
+# Frame sources, the rig file and stream tracking (track_stereo behind `visuoteach track`).
+from visuoteach.vision.rigfile import load_rig, save_rig  # noqa: E402
+from visuoteach.vision.sources import open_stereo  # noqa: E402
+from visuoteach.vision.track import ToolTrackStats, TrackSummary, track_stereo  # noqa: E402
+
+__all__ += ["ToolTrackStats", "TrackSummary", "load_rig", "open_stereo", "save_rig", "track_stereo"]

@@ -1,0 +1,288 @@
+"""Tracking a recorded or live stereo stream into a recording: the library side of ``visuoteach track``.
+
+:func:`track_stereo` runs the :class:`~visuoteach.vision.tracker.Tracker` over every pair of a
+:class:`~visuoteach.vision.frames.FrameSource` and writes the :class:`~visuoteach.vision.records.ToolPose`
+stream through :class:`~visuoteach.demo.recording.Recorder`, the project's one recording format (rosbag2
+bag with MCAP storage, documented in :mod:`visuoteach.demo.recording`): one
+``geometry_msgs/PoseStamped`` topic ``/tools/<tool>/pose`` per tool, in ``cam`` (the left camera optical
+frame), stamped with the pair's capture time, lost frames omitted. It returns a :class:`TrackSummary`:
+per tool, the frames with a pose, the share of them detected or tracked, and the mean reprojection error.
+
+The recording's metadata (JSON on ``/metadata``) carries, besides ``tools``: ``rig`` (what the caller
+names it, e.g. the rig file), ``date``, ``source`` (``"vision.track"``), and, when there are any,
+``unseen_tools``: the tools asked for that no frame showed. :func:`~visuoteach.demo.recording.read_recording`
+requires a pose for every listed tool, so a tool never seen is left out of ``tools``: the stream is
+written as it goes (crash-tolerant) and, only when some tool was never seen, written once more at the end
+without it (the seen tools' poses are kept in memory for that, until every tool has been seen).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import shutil
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from visuoteach.errors import DegenerateInputError, InvalidInputError
+from visuoteach.vision.camera import StereoRig
+from visuoteach.vision.frames import FrameSource
+from visuoteach.vision.records import ToolPose
+from visuoteach.vision.tools import ToolBody
+from visuoteach.vision.tracker import Tracker, TrackerConfig
+
+__all__ = ["ToolTrackStats", "TrackSummary", "track_stereo"]
+
+ProgressFn = Callable[[int], None]
+
+
+@dataclass(frozen=True)
+class ToolTrackStats:
+    """How one tool was tracked over a stream.
+
+    Attributes
+    ----------
+    tool : str
+    n_frames : int
+        Stereo pairs processed.
+    n_pose : int
+        Pairs that gave the tool a pose (status detected or tracked).
+    n_detected, n_tracked : int
+        Of those, how many had at least one marker detected, and how many rested on tracked or
+        predicted corners only.
+    mean_reprojection_px : float
+        Mean over the poses of their RMS reprojection error (pixels); NaN without a pose.
+    """
+
+    tool: str
+    n_frames: int
+    n_pose: int
+    n_detected: int
+    n_tracked: int
+    mean_reprojection_px: float
+
+    @property
+    def pose_share(self) -> float:
+        """Share of the pairs with a pose (0 for an empty stream)."""
+        return self.n_pose / self.n_frames if self.n_frames else 0.0
+
+    @property
+    def detected_share(self) -> float:
+        """Share of the poses that had a detected marker (NaN without a pose)."""
+        return self.n_detected / self.n_pose if self.n_pose else float("nan")
+
+    @property
+    def tracked_share(self) -> float:
+        """Share of the poses from tracked corners only (NaN without a pose)."""
+        return self.n_tracked / self.n_pose if self.n_pose else float("nan")
+
+
+@dataclass(frozen=True)
+class TrackSummary:
+    """Result of :func:`track_stereo`.
+
+    Attributes
+    ----------
+    n_frames : int
+        Stereo pairs processed.
+    tools : tuple of ToolTrackStats
+        One per tool asked for, in the order given.
+    out_path : Path
+        The recording written (a bag directory).
+    t_first, t_last : float
+        Capture times of the first and last pair (s); NaN for an empty stream.
+    """
+
+    n_frames: int
+    tools: tuple[ToolTrackStats, ...]
+    out_path: Path
+    t_first: float
+    t_last: float
+
+    def __getitem__(self, tool: str) -> ToolTrackStats:
+        for s in self.tools:
+            if s.tool == tool:
+                return s
+        raise KeyError(tool)
+
+    @property
+    def unseen(self) -> tuple[str, ...]:
+        """Tools no pair gave a pose (left out of the recording's ``tools``)."""
+        return tuple(s.tool for s in self.tools if s.n_pose == 0)
+
+    @classmethod
+    def from_poses(
+        cls, tools: Sequence[str], poses: Sequence[ToolPose], n_frames: int, out_path: str | Path
+    ) -> TrackSummary:
+        """The summary of a list of tracker outputs (every tool's pose of every pair, lost ones included)."""
+        return _Tally(tools).add_all(poses).summary(n_frames, Path(out_path))
+
+
+class _Tally:
+    """Running per-tool counts (so a long stream is summarised without keeping its poses)."""
+
+    def __init__(self, tools: Sequence[str]):
+        self.names = list(tools)
+        self.n_pose = dict.fromkeys(self.names, 0)
+        self.n_detected = dict.fromkeys(self.names, 0)
+        self.rms_sum = dict.fromkeys(self.names, 0.0)
+        self.t_first = float("nan")
+        self.t_last = float("nan")
+
+    def add(self, pose: ToolPose) -> None:
+        if pose.tool not in self.n_pose:
+            raise InvalidInputError(f"track: pose for unknown tool {pose.tool!r} (tools {self.names})")
+        if np.isnan(self.t_first):
+            self.t_first = pose.t
+        self.t_last = pose.t
+        if not pose.ok:
+            return
+        self.n_pose[pose.tool] += 1
+        self.n_detected[pose.tool] += pose.status == "detected"
+        self.rms_sum[pose.tool] += float(pose.reprojection_rms_px)
+
+    def add_all(self, poses: Sequence[ToolPose]) -> _Tally:
+        for p in poses:
+            self.add(p)
+        return self
+
+    def summary(self, n_frames: int, out_path: Path) -> TrackSummary:
+        stats = []
+        for name in self.names:
+            n = self.n_pose[name]
+            stats.append(
+                ToolTrackStats(
+                    tool=name,
+                    n_frames=n_frames,
+                    n_pose=n,
+                    n_detected=self.n_detected[name],
+                    n_tracked=n - self.n_detected[name],
+                    mean_reprojection_px=self.rms_sum[name] / n if n else float("nan"),
+                )
+            )
+        return TrackSummary(n_frames, tuple(stats), out_path, self.t_first, self.t_last)
+
+
+def _check_sizes(source: FrameSource, rig: StereoRig, rig_name: str) -> None:
+    size = tuple(source.image_size)
+    for side, cam in (("left", rig.left), ("right", rig.right)):
+        if size != tuple(cam.image_size):
+            raise InvalidInputError(
+                f"track: the images are {size[0]}x{size[1]} but rig {rig_name} was calibrated at "
+                f"{cam.image_size[0]}x{cam.image_size[1]} ({side} camera)"
+            )
+
+
+def track_stereo(
+    source: FrameSource,
+    rig: StereoRig,
+    tools: Mapping[str, ToolBody] | Sequence[ToolBody],
+    out_path: str | Path,
+    *,
+    config: TrackerConfig | None = None,
+    metadata: Mapping[str, Any] | None = None,
+    max_frames: int | None = None,
+    progress: ProgressFn | None = None,
+) -> TrackSummary:
+    """Track tools over a stereo stream and record their poses (module docstring).
+
+    Parameters
+    ----------
+    source : FrameSource
+        Stereo pairs, read until it returns None (or ``max_frames`` pairs); not closed here.
+    rig : StereoRig
+        The calibrated rig; its image size must be the source's.
+    tools : dict of str to ToolBody, or sequence of ToolBody
+        The tools to track.
+    out_path : path
+        The recording (bag directory) to create; must not exist.
+    config : TrackerConfig, optional
+    metadata : dict, optional
+        Extra recording metadata (``rig``, ``task``, ...); see :mod:`visuoteach.demo.recording`.
+    max_frames : int, optional
+        Stop after this many pairs.
+    progress : callable, optional
+        Called as ``progress(n_done)`` after each pair.
+
+    Returns
+    -------
+    TrackSummary
+
+    Raises
+    ------
+    InvalidInputError
+        If the source's image size is not the rig's, the output exists, or the tools are invalid.
+    DegenerateInputError
+        If no tool was seen in any pair (nothing is written then).
+    """
+    # demo.recording imports vision.records: import it here, so neither package's import needs the other's.
+    from visuoteach.demo.recording import Recorder
+
+    bodies = list(tools.values()) if isinstance(tools, Mapping) else list(tools)
+    if not bodies:
+        raise InvalidInputError("track: no tools to track")
+    names = [b.name for b in bodies]
+    out = Path(out_path)
+    if out.exists():
+        raise InvalidInputError(f"track: output {out} already exists, not overwriting")
+    if max_frames is not None and max_frames < 1:
+        raise InvalidInputError(f"track: max_frames must be at least 1, got {max_frames}")
+    rig_name = str((metadata or {}).get("rig", "")) or "(given)"
+    _check_sizes(source, rig, rig_name)
+    meta: dict[str, Any] = {
+        "source": "vision.track",
+        "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        **dict(metadata or {}),
+    }
+    tally = _Tally(names)
+    kept: list[ToolPose] | None = []  # until every tool has been seen
+    n = 0
+    rec = Recorder(out, names, metadata=meta)
+    try:
+        with Tracker(rig, bodies, config) as tracker:
+            while max_frames is None or n < max_frames:
+                frame = source.read()
+                if frame is None:
+                    break
+                for pose in tracker.step(frame):
+                    tally.add(pose)
+                    rec.write_pose(pose)
+                    if kept is not None and pose.ok:
+                        kept.append(pose)
+                n += 1
+                if kept is not None and all(tally.n_pose[t] for t in names):
+                    kept = None
+                if progress is not None:
+                    progress(n)
+    finally:
+        rec.close()
+    summary = tally.summary(n, out)
+    unseen = summary.unseen
+    if len(unseen) == len(names):
+        shutil.rmtree(out, ignore_errors=True)
+        raise DegenerateInputError(
+            f"track: no tool of {names} was found in any of the {n} stereo pairs; nothing written"
+        )
+    if unseen:
+        _rewrite_without(out, [t for t in names if t not in unseen], kept or [], meta, unseen)
+    return summary
+
+
+def _rewrite_without(out: Path, seen: list[str], poses: list[ToolPose], meta: dict, unseen: tuple[str, ...]) -> None:
+    """Write the recording again listing only the tools that have poses (see the module docstring)."""
+    from visuoteach.demo.recording import Recorder
+
+    tmp_dir = out.parent / f".{out.name}.rewrite"
+    shutil.rmtree(tmp_dir, ignore_errors=True)
+    tmp_dir.mkdir()
+    try:
+        with Recorder(tmp_dir / out.name, seen, metadata={**meta, "unseen_tools": list(unseen)}) as rec:
+            for p in poses:
+                rec.write_pose(p)
+        shutil.rmtree(out)
+        (tmp_dir / out.name).rename(out)
+    finally:
+        shutil.rmtree(tmp_dir, ignore_errors=True)

@@ -1,0 +1,174 @@
+"""track_stereo: a rendered stereo sequence tracked into a recording, read back against the ground truth."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from visuoteach.demo.recording import read_recording
+from visuoteach.errors import DegenerateInputError, InvalidInputError
+from visuoteach.geometry import se3
+from visuoteach.vision import CameraModel, StereoRig, load_tools
+from visuoteach.vision.records import ToolPose
+from visuoteach.vision.sources import open_stereo
+from visuoteach.vision.synth import RenderStyle, render_stereo
+from visuoteach.vision.track import TrackSummary, track_stereo
+from visuoteach.vision.tracker import TrackerConfig
+
+CAM = CameraModel.ideal(600.0, (640, 480))
+RIG = StereoRig(CAM, CAM, se3.make(None, [-0.1, 0.0, 0.0]))
+TOOLS = load_tools()
+N_FRAMES = 30
+RATE_HZ = 30.0
+
+
+def truth_pose(name: str, k: int) -> np.ndarray:
+    """A slow smooth motion at about 0.3 m: the driver turning about its shaft, the mandrel about its axis."""
+    t = k / RATE_HZ
+    tool = TOOLS[name]
+    if name == "mandrel":
+        c = [0.05 + 0.01 * np.sin(2 * t), 0.035, 0.30 + 0.01 * np.sin(t)]
+        R = se3.from_rotvec([0.0, 1.5708, 0.0]) @ se3.from_rotvec([0.0, 0.0, 1.2 * t])
+        return se3.make(R[:3, :3], c) @ se3.inv(tool.T_tool_body)
+    c = [-0.01 + 0.02 * np.sin(2 * t), -0.02 + 0.01 * np.sin(1.4 * t), 0.3 + 0.01 * np.sin(t)]
+    return se3.from_rotvec([1.5 + 0.2 * np.sin(1.6 * t), 0.3 * np.sin(1.2 * t), 0.2 + 1.2 * t], c) @ se3.inv(
+        tool.T_tool_body
+    )
+
+
+def write_sequence(root, names, n=N_FRAMES, seed=0, blank=False):
+    """Render ``n`` stereo pairs into root/left and root/right (PNG); returns the two folders."""
+    rng = np.random.default_rng(seed)
+    left, right = root / "left", root / "right"
+    left.mkdir(parents=True)
+    right.mkdir(parents=True)
+    for k in range(n):
+        if blank:
+            li = ri = np.full((480, 640), 110, np.uint8)
+        else:
+            # Every other frame smeared by 5 px of motion blur: there the detector misses markers and the
+            # forward-backward tracker carries them.
+            style = RenderStyle(
+                blur_sigma_px=1.1, noise_sigma=5.0, motion_blur_px=5.0 * (k % 2), motion_angle_rad=0.3 * k
+            )
+            li, ri = render_stereo(RIG, [(TOOLS[m], truth_pose(m, k)) for m in names], style, rng)
+        cv2.imwrite(str(left / f"frame_{k:04d}.png"), li)
+        cv2.imwrite(str(right / f"frame_{k:04d}.png"), ri)
+    return left, right
+
+
+@pytest.fixture(scope="module")
+def sequence(tmp_path_factory):
+    return write_sequence(tmp_path_factory.mktemp("seq"), ["driver_a", "mandrel"])
+
+
+def _tracked(sequence, out, tools, **kw):
+    src = open_stereo(*sequence, rate_hz=RATE_HZ, grey=True)
+    try:
+        return track_stereo(src, RIG, tools, out, config=TrackerConfig(threads=1), **kw)
+    finally:
+        src.close()
+
+
+def test_recording_matches_ground_truth(sequence, tmp_path):
+    tools = {m: TOOLS[m] for m in ("driver_a", "mandrel")}
+    done = []
+    summary = _tracked(sequence, tmp_path / "poses.mcap", tools, metadata={"rig": "synthetic"}, progress=done.append)
+    assert done == list(range(1, N_FRAMES + 1))
+    assert summary.n_frames == N_FRAMES
+    assert summary.t_first == 0.0 and summary.t_last == pytest.approx((N_FRAMES - 1) / RATE_HZ)
+    demo = read_recording(tmp_path / "poses.mcap")
+    assert not demo.truncated
+    assert demo.metadata["tools"] == ["driver_a", "mandrel"] and demo.metadata["rig"] == "synthetic"
+    for name in tools:
+        s = summary[name]
+        times, poses = demo.times[name], demo.poses[name]
+        # Every pose written is in the file, at its frame's capture time.
+        assert len(times) == s.n_pose >= 0.9 * N_FRAMES
+        k = np.round(times * RATE_HZ).astype(int)
+        np.testing.assert_allclose(times, k / RATE_HZ, atol=1e-9)
+        truth = np.stack([truth_pose(name, i) for i in k])
+        # Vision measures the marker body; the tool frame (the jaws, the mandrel's centre) sits 45-60 mm
+        # from it, so a rotation error moves it by that lever. The blurred frames are the worst.
+        body = TOOLS[name].T_tool_body
+        e_body = se3.translation_distance(poses @ body, truth @ body)
+        e_t = se3.translation_distance(poses, truth)
+        e_r = np.array([se3.rotation_angle(a, b) for a, b in zip(poses, truth, strict=True)])
+        assert np.median(e_body) < 0.2e-3, name
+        assert np.max(e_body) < 1.0e-3, name
+        assert np.median(e_t) < 0.5e-3, name
+        assert np.median(e_r) < np.radians(0.6), name
+        assert np.max(e_r) < np.radians(3.0), name
+        assert s.n_detected + s.n_tracked == s.n_pose
+        assert s.detected_share + s.tracked_share == pytest.approx(1.0)
+        assert s.pose_share == pytest.approx(s.n_pose / N_FRAMES)
+        assert 0.0 < s.mean_reprojection_px < 1.0
+    assert summary["driver_a"].n_tracked >= 5  # the blurred frames
+    assert summary.unseen == ()
+
+
+def test_a_tool_never_seen_is_left_out_of_the_recording(sequence, tmp_path):
+    tools = [TOOLS["driver_a"], TOOLS["driver_b"], TOOLS["mandrel"]]
+    summary = _tracked(sequence, tmp_path / "p.mcap", tools, max_frames=6)
+    assert summary.n_frames == 6 and summary.unseen == ("driver_b",)
+    assert summary["driver_b"].n_pose == 0 and np.isnan(summary["driver_b"].mean_reprojection_px)
+    demo = read_recording(tmp_path / "p.mcap")
+    assert demo.metadata["tools"] == ["driver_a", "mandrel"]
+    assert demo.metadata["unseen_tools"] == ["driver_b"]
+    assert len(demo.times["driver_a"]) == summary["driver_a"].n_pose
+    assert len(demo.times["mandrel"]) == summary["mandrel"].n_pose
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["p.mcap"]  # no temporary left behind
+
+
+def test_nothing_seen_writes_nothing(tmp_path):
+    folders = write_sequence(tmp_path / "blank", [], n=3, blank=True)
+    with pytest.raises(DegenerateInputError, match="3 stereo pairs"):
+        _tracked(folders, tmp_path / "out.mcap", [TOOLS["driver_a"]])
+    assert not (tmp_path / "out.mcap").exists()
+
+
+def test_image_size_must_be_the_rigs(sequence, tmp_path):
+    small = CameraModel.ideal(300.0, (320, 240))
+    src = open_stereo(*sequence, rate_hz=RATE_HZ)
+    with pytest.raises(InvalidInputError, match=r"640x480 but rig r\.yaml was calibrated at 320x240"):
+        track_stereo(
+            src,
+            StereoRig(small, small, RIG.T_right_left),
+            [TOOLS["driver_a"]],
+            tmp_path / "o",
+            metadata={"rig": "r.yaml"},
+        )
+    src.close()
+    assert not (tmp_path / "o").exists()
+
+
+def test_existing_output_is_not_overwritten(sequence, tmp_path):
+    (tmp_path / "o.mcap").mkdir()
+    with pytest.raises(InvalidInputError, match="already exists"):
+        _tracked(sequence, tmp_path / "o.mcap", [TOOLS["driver_a"]])
+
+
+def test_summary_counts():
+    T = np.eye(4)
+    poses = [
+        ToolPose(0.0, "a", T, "detected", reprojection_rms_px=0.2),
+        ToolPose(0.0, "b", None, "lost"),
+        ToolPose(0.1, "a", T, "tracked", reprojection_rms_px=0.4),
+        ToolPose(0.1, "b", T, "tracked", reprojection_rms_px=0.9),
+        ToolPose(0.2, "a", None, "lost"),
+        ToolPose(0.2, "b", None, "lost"),
+        ToolPose(0.3, "a", T, "detected", reprojection_rms_px=0.3),
+        ToolPose(0.3, "b", None, "lost"),
+    ]
+    s = TrackSummary.from_poses(["a", "b", "c"], poses, 4, "x")
+    a, b, c = s["a"], s["b"], s["c"]
+    assert (a.n_pose, a.n_detected, a.n_tracked) == (3, 2, 1)
+    assert a.pose_share == 0.75 and a.detected_share == pytest.approx(2 / 3)
+    assert a.mean_reprojection_px == pytest.approx(0.3)
+    assert (b.n_pose, b.n_detected, b.n_tracked, b.tracked_share) == (1, 0, 1, 1.0)
+    assert b.mean_reprojection_px == pytest.approx(0.9)
+    assert c.n_pose == 0 and np.isnan(c.detected_share) and s.unseen == ("c",)
+    assert (s.t_first, s.t_last) == (0.0, 0.3)
+    with pytest.raises(InvalidInputError, match="unknown tool 'z'"):
+        TrackSummary.from_poses(["a"], [ToolPose(0.0, "z", None, "lost")], 1, "x")
