@@ -1,0 +1,146 @@
+"""``visuoteach track``: track marker tools over a stereo stream and record their poses (MCAP)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from visuoteach.cli._app import app, console
+from visuoteach.errors import InvalidInputError
+from visuoteach.vision.rigfile import load_rig
+from visuoteach.vision.sources import IMAGE_SUFFIXES, open_stereo
+from visuoteach.vision.tools import default_tools_path, load_tools
+from visuoteach.vision.track import TrackSummary, track_stereo
+from visuoteach.vision.tracker import TrackerConfig
+
+
+def _expected_pairs(left: str, right: str) -> int | None:
+    """How many pairs the source will give, for the progress bar (None for live cameras)."""
+    import cv2
+
+    counts = []
+    for name in (left, right):
+        p = Path(name)
+        if p.is_dir():
+            counts.append(sum(1 for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES))
+        elif p.is_file():
+            cap = cv2.VideoCapture(str(p))
+            n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) if cap.isOpened() else 0
+            cap.release()
+            counts.append(n if n > 0 else None)
+        else:
+            counts.append(None)
+    if None in counts:
+        return None
+    return min(counts)
+
+
+def _share(x: float) -> str:
+    return "-" if x != x else f"{100 * x:.1f} %"
+
+
+def print_summary(summary: TrackSummary) -> None:
+    """The per-tool table of a tracking run."""
+    table = Table(title=None, show_edge=False, pad_edge=False)
+    for col, justify in (
+        ("tool", "left"),
+        ("frames with a pose", "right"),
+        ("detected", "right"),
+        ("tracked", "right"),
+        ("mean reproj. error", "right"),
+    ):
+        table.add_column(col, justify=justify)
+    for s in summary.tools:
+        rms = "-" if s.n_pose == 0 else f"{s.mean_reprojection_px:.3f} px"
+        table.add_row(
+            s.tool,
+            f"{s.n_pose}/{s.n_frames} ({_share(s.pose_share)})",
+            _share(s.detected_share),
+            _share(s.tracked_share),
+            rms,
+        )
+    console.print(table)
+
+
+@app.command()
+@click.option("--rig", "rig_path", required=True, type=click.Path(dir_okay=False, path_type=Path), help="Rig file.")
+@click.option(
+    "--tools",
+    "tools_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Tool file (YAML); the packaged sewing tools if omitted.",
+)
+@click.option("--tool", "only", multiple=True, help="Track only this tool of the file (repeatable).")
+@click.option("--left", required=True, help="Left images: a folder, a video file, or a camera index.")
+@click.option("--right", required=True, help="Right images, of the same kind as --left.")
+@click.option("-o", "--output", type=click.Path(path_type=Path), required=True, help="Recording to write (bag dir).")
+@click.option("--rate-hz", type=click.FloatRange(min=0, min_open=True), default=None, help="Frame rate of the files.")
+@click.option(
+    "--tolerance-s",
+    type=click.FloatRange(min=0),
+    default=None,
+    help="Pair frames by timestamp within this tolerance (unsynchronised files); frame by frame if omitted.",
+)
+@click.option("--max-frames", type=click.IntRange(min=1), default=None, help="Stop after this many pairs.")
+@click.option("--threads", type=click.Choice(["1", "2"]), default="2", show_default=True, help="Tracker threads.")
+def track(
+    rig_path: Path,
+    tools_path: Path | None,
+    only: tuple[str, ...],
+    left: str,
+    right: str,
+    output: Path,
+    rate_hz: float | None,
+    tolerance_s: float | None,
+    max_frames: int | None,
+    threads: str,
+) -> None:
+    """Track the tools' markers in stereo and write their poses (ToolPose stream, MCAP recording)."""
+    rig = load_rig(rig_path)
+    tools = load_tools(tools_path)
+    if only:
+        unknown = [t for t in only if t not in tools]
+        if unknown:
+            where = tools_path or default_tools_path()
+            raise InvalidInputError(f"--tool {unknown[0]}: no such tool in {where} (it has {', '.join(tools)})")
+        tools = {t: tools[t] for t in dict.fromkeys(only)}
+    if output.exists():
+        raise InvalidInputError(f"output {output} already exists, not overwriting")
+    total = _expected_pairs(left, right)
+    if total is not None and max_frames is not None:
+        total = min(total, max_frames)
+    source = open_stereo(left, right, rate_hz=rate_hz, tolerance_s=tolerance_s)
+    try:
+        with Progress(
+            TextColumn("tracking"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            console=console,
+            transient=True,
+            disable=not console.is_terminal,
+        ) as bar:
+            task = bar.add_task("pairs", total=total)
+            summary = track_stereo(
+                source,
+                rig,
+                tools,
+                output,
+                config=TrackerConfig(threads=int(threads)),
+                metadata={"rig": str(rig_path), "left": str(left), "right": str(right)},
+                max_frames=max_frames,
+                progress=lambda done: bar.update(task, completed=done),
+            )
+    finally:
+        source.close()
+    span = summary.t_last - summary.t_first
+    console.print(f"wrote {output}: {summary.n_frames} stereo pairs over {span:.3f} s", highlight=False)
+    print_summary(summary)
+    if summary.unseen:
+        console.print(
+            f"never seen (left out of the recording): {', '.join(summary.unseen)}", highlight=False, markup=False
+        )
