@@ -101,7 +101,11 @@ def track(
 ) -> None:
     """Track the tools' markers in stereo and write their poses (ToolPose stream, MCAP recording)."""
     rig = load_rig(rig_path)
-    tools = load_tools(tools_path)
+    try:
+        tools = load_tools(tools_path)
+    except InvalidInputError as exc:
+        # PyYAML's parse errors span several lines (with a caret drawing): keep the error one line.
+        raise InvalidInputError(" ".join(str(exc).split())) from None
     if only:
         unknown = [t for t in only if t not in tools]
         if unknown:
