@@ -172,3 +172,55 @@ def test_summary_counts():
     assert (s.t_first, s.t_last) == (0.0, 0.3)
     with pytest.raises(InvalidInputError, match="unknown tool 'z'"):
         TrackSummary.from_poses(["a"], [ToolPose(0.0, "z", None, "lost")], 1, "x")
+
+
+@pytest.fixture(scope="module")
+def sim_sequence(tmp_path_factory):
+    """The simulated cell's own renders (MuJoCo, its textures and noise): driver A moved by hand along a
+    slow screw motion, the mandrel and driver B still; written as two image folders, with the truth."""
+    from visuoteach.sim import CameraConfig, SimCamera, build_cell, sewing_cell
+
+    cell = build_cell(sewing_cell("demonstration", seed=0))
+    cam = SimCamera(cell, CameraConfig(seed=0), streaming=False)
+    root = tmp_path_factory.mktemp("sim_seq")
+    (root / "left").mkdir()
+    (root / "right").mkdir()
+    try:
+        T_world_cam = cam.T_world_camera("left")
+        T0 = cell.pose("driver_a")
+        truth = {"driver_a": [], "mandrel": [], "driver_b": []}
+        for k in range(20):
+            # 0.5 mm and 1.5 degrees about the shaft per frame: 15 mm/s and 45 deg/s at 30 Hz.
+            cell.set_pose("driver_a", T0 @ se3.from_rotvec([0.0, 0.0, np.radians(1.5) * k], [0.0005 * k, 0.0, 0.0]))
+            pair = cam.capture(index=k)
+            cv2.imwrite(str(root / "left" / f"{k:03d}.png"), pair.left.image)
+            cv2.imwrite(str(root / "right" / f"{k:03d}.png"), pair.right.image)
+            for name in truth:
+                truth[name].append(se3.inv(T_world_cam) @ cell.pose(name))
+        rig = cam.true_rig()
+    finally:
+        cam.close()
+    return root, rig, {n: np.stack(v) for n, v in truth.items()}
+
+
+def test_tracks_the_simulated_cells_renders(sim_sequence, tmp_path):
+    root, rig, truth = sim_sequence
+    src = open_stereo(root / "left", root / "right", rate_hz=RATE_HZ)
+    try:
+        summary = track_stereo(src, rig, TOOLS, tmp_path / "sim.mcap", config=TrackerConfig(threads=1))
+    finally:
+        src.close()
+    demo = read_recording(tmp_path / "sim.mcap")
+    for name in ("driver_a", "driver_b", "mandrel"):
+        s = summary[name]
+        k = np.round(demo.times[name] * RATE_HZ).astype(int)
+        assert len(k) == s.n_pose >= 18, (name, s)
+        body = TOOLS[name].T_tool_body
+        e_body = se3.translation_distance(demo.poses[name] @ body, truth[name][k] @ body)
+        e_r = np.array([se3.rotation_angle(a, b) for a, b in zip(demo.poses[name], truth[name][k], strict=True)])
+        e_t = se3.translation_distance(demo.poses[name], truth[name][k])
+        assert np.median(e_body) < 0.3e-3, name
+        assert np.median(e_t) < 0.6e-3, name
+        assert np.max(e_body) < 1.0e-3, name
+        assert np.median(e_r) < np.radians(1.0), name
+        assert 0.0 < s.mean_reprojection_px < 1.0
