@@ -224,3 +224,34 @@ def test_tracks_the_simulated_cells_renders(sim_sequence, tmp_path):
         assert np.max(e_body) < 1.0e-3, name
         assert np.median(e_r) < np.radians(1.0), name
         assert 0.0 < s.mean_reprojection_px < 1.0
+
+
+class _InterruptedAfter:
+    """A frame source whose user presses Ctrl-C while the (n+1)-th pair is awaited."""
+
+    def __init__(self, source, n):
+        self.source, self.n, self.image_size = source, n, source.image_size
+
+    def read(self):
+        if self.n == 0:
+            raise KeyboardInterrupt
+        self.n -= 1
+        return self.source.read()
+
+
+@pytest.mark.parametrize("stop", [True, False])
+def test_ctrl_c_ends_the_stream_and_keeps_the_recording(sequence, tmp_path, stop):
+    src = open_stereo(*sequence, rate_hz=RATE_HZ, grey=True)
+    live = _InterruptedAfter(src, 3)
+    out = tmp_path / "live.mcap"
+    try:
+        if stop:
+            summary = track_stereo(live, RIG, [TOOLS["driver_a"]], out, stop_on_interrupt=True)
+            assert summary.interrupted and summary.n_frames == 3 and summary["driver_a"].n_pose == 3
+        else:
+            with pytest.raises(KeyboardInterrupt):
+                track_stereo(live, RIG, [TOOLS["driver_a"]], out)
+    finally:
+        src.close()
+    demo = read_recording(out)  # closed properly either way
+    np.testing.assert_allclose(demo.times["driver_a"], np.arange(3) / RATE_HZ)

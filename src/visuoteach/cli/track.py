@@ -138,10 +138,13 @@ def track(
                 metadata={"rig": str(rig_path), "left": str(left), "right": str(right)},
                 max_frames=max_frames,
                 progress=lambda done: bar.update(task, completed=done),
+                stop_on_interrupt=True,
             )
     finally:
         source.close()
     span = summary.t_last - summary.t_first
+    if summary.interrupted:
+        console.print("interrupted: the recording holds every pair tracked before it", highlight=False)
     console.print(f"wrote {output}: {summary.n_frames} stereo pairs over {span:.3f} s", highlight=False)
     print_summary(summary)
     if summary.unseen:

@@ -18,6 +18,7 @@ without it (the seen tools' poses are kept in memory for that, until every tool 
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as _dt
 import shutil
 from collections.abc import Callable, Mapping, Sequence
@@ -94,6 +95,8 @@ class TrackSummary:
         The recording written (a bag directory).
     t_first, t_last : float
         Capture times of the first and last pair (s); NaN for an empty stream.
+    interrupted : bool
+        The run was stopped by Ctrl-C (``stop_on_interrupt``); the recording holds every pair before it.
     """
 
     n_frames: int
@@ -101,6 +104,7 @@ class TrackSummary:
     out_path: Path
     t_first: float
     t_last: float
+    interrupted: bool = False
 
     def __getitem__(self, tool: str) -> ToolTrackStats:
         for s in self.tools:
@@ -186,6 +190,7 @@ def track_stereo(
     metadata: Mapping[str, Any] | None = None,
     max_frames: int | None = None,
     progress: ProgressFn | None = None,
+    stop_on_interrupt: bool = False,
 ) -> TrackSummary:
     """Track tools over a stereo stream and record their poses (module docstring).
 
@@ -206,6 +211,9 @@ def track_stereo(
         Stop after this many pairs.
     progress : callable, optional
         Called as ``progress(n_done)`` after each pair.
+    stop_on_interrupt : bool
+        Treat Ctrl-C (``KeyboardInterrupt``) as the end of the stream (live cameras have no other):
+        the recording is closed normally and the summary says ``interrupted``.
 
     Returns
     -------
@@ -240,14 +248,22 @@ def track_stereo(
     tally = _Tally(names)
     kept: list[ToolPose] | None = []  # until every tool has been seen
     n = 0
+    interrupted = False
     rec = Recorder(out, names, metadata=meta)
     try:
         with Tracker(rig, bodies, config) as tracker:
             while max_frames is None or n < max_frames:
-                frame = source.read()
-                if frame is None:
+                try:
+                    frame = source.read()
+                    if frame is None:
+                        break
+                    poses = tracker.step(frame)
+                except KeyboardInterrupt:
+                    if not stop_on_interrupt:
+                        raise
+                    interrupted = True
                     break
-                for pose in tracker.step(frame):
+                for pose in poses:  # a pair is recorded whole or not at all
                     tally.add(pose)
                     rec.write_pose(pose)
                     if kept is not None and pose.ok:
@@ -259,7 +275,7 @@ def track_stereo(
                     progress(n)
     finally:
         rec.close()
-    summary = tally.summary(n, out)
+    summary = dataclasses.replace(tally.summary(n, out), interrupted=interrupted)
     unseen = summary.unseen
     if len(unseen) == len(names):
         shutil.rmtree(out, ignore_errors=True)
