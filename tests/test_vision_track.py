@@ -81,6 +81,7 @@ def test_recording_matches_ground_truth(sequence, tmp_path):
     demo = read_recording(tmp_path / "poses.mcap")
     assert not demo.truncated
     assert demo.metadata["tools"] == ["driver_a", "mandrel"] and demo.metadata["rig"] == "synthetic"
+    assert demo.metadata["tracker"]["threads"] == 1 and demo.metadata["tracker"]["tau_px"] == 1.0
     for name in tools:
         s = summary[name]
         times, poses = demo.times[name], demo.poses[name]

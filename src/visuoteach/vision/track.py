@@ -7,9 +7,12 @@ bag with MCAP storage, documented in :mod:`visuoteach.demo.recording`): one
 ``geometry_msgs/PoseStamped`` topic ``/tools/<tool>/pose`` per tool, in ``cam`` (the left camera optical
 frame), stamped with the pair's capture time, lost frames omitted. It returns a :class:`TrackSummary`:
 per tool, the frames with a pose, the share of them detected or tracked, and the mean reprojection error.
+The format has no field for a pose's status, covariance or reprojection error (``PoseStamped`` carries
+the pose alone): those reach the file only as this summary does, not per pose.
 
 The recording's metadata (JSON on ``/metadata``) carries, besides ``tools``: ``rig`` (what the caller
-names it, e.g. the rig file), ``date``, ``source`` (``"vision.track"``), and, when there are any,
+names it, e.g. the rig file), ``date``, ``source`` (``"vision.track"``), ``tracker`` (the
+:class:`~visuoteach.vision.tracker.TrackerConfig` fields), and, when there are any,
 ``unseen_tools``: the tools asked for that no frame showed. :func:`~visuoteach.demo.recording.read_recording`
 requires a pose for every listed tool, so a tool never seen is left out of ``tools``: the stream is
 written as it goes (crash-tolerant) and, only when some tool was never seen, written once more at the end
@@ -243,6 +246,7 @@ def track_stereo(
     meta: dict[str, Any] = {
         "source": "vision.track",
         "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        "tracker": dataclasses.asdict(config or TrackerConfig()),
         **dict(metadata or {}),
     }
     tally = _Tally(names)
