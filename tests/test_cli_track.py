@@ -155,3 +155,12 @@ def test_image_errors(files, tmp_path, capsys):
     err = _one_line_error(capsys, _args(files, tmp_path / "exists.mcap"))
     assert "already exists" in err
     assert not (tmp_path / "o").exists()
+
+
+def test_pairing_by_timestamp(files, tmp_path, capsys):
+    """--tolerance-s pairs the two folders by capture time (here 1/30 s apart, the same in both)."""
+    argv = [*_args(files, tmp_path / "ts.mcap"), "--tolerance-s", "0.005", "--tool", "driver_a", "--max-frames", "4"]
+    code, text, err = _run(capsys, argv)
+    assert code == 0, err
+    assert "4 stereo pairs over 0.100 s" in text
+    np.testing.assert_allclose(read_recording(tmp_path / "ts.mcap").times["driver_a"], np.arange(4) / 30)
