@@ -74,3 +74,16 @@ def test_console_script_runs_as_module():
     proc = subprocess.run([sys.executable, "-m", "visuoteach", "--bogus"], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_multi_line_library_errors_become_one_line(capsys):
+    @app.command("_fail-multiline", hidden=True)
+    def _fail() -> None:
+        raise InvalidInputError("tools.yaml: not valid YAML (while parsing\n  in line 3\n  column 7)")
+
+    try:
+        assert main(["_fail-multiline"]) == 1
+    finally:
+        app.commands.pop("_fail-multiline")
+    err = capsys.readouterr().err.strip()
+    assert err == "visuoteach: error: tools.yaml: not valid YAML (while parsing; in line 3; column 7)"

@@ -51,7 +51,9 @@ def main(argv: list[str] | None = None) -> int:
     except (VisuoteachError, ValueError, OSError) as exc:
         if debug:
             raise
-        err_console.print(f"visuoteach: error: {exc}", highlight=False, markup=False)
+        # One line, whatever the message holds (a YAML parser's error spans several).
+        message = "; ".join(line.strip() for line in str(exc).splitlines() if line.strip())
+        err_console.print(f"visuoteach: error: {message}", highlight=False, markup=False)
         return EXIT_ERROR
     return int(result) if isinstance(result, int) else 0
 
