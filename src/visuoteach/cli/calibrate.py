@@ -7,9 +7,8 @@ from pathlib import Path
 
 import click
 import numpy as np
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from visuoteach.cli._app import app, console
+from visuoteach.cli._app import app, console, progress_bar
 from visuoteach.errors import DataNotFoundError, InvalidInputError
 from visuoteach.geometry import se3
 from visuoteach.vision.boards import parse_board
@@ -56,15 +55,7 @@ def calibrate(left: str, right: str, board: str, output: Path, min_pairs: int, c
     lefts, rights = expand_images(left, "--left"), expand_images(right, "--right")
     if len(lefts) != len(rights):
         raise InvalidInputError(f"--left has {len(lefts)} images but --right has {len(rights)}: they must pair up")
-    with Progress(
-        TextColumn("finding the board"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        console=console,
-        transient=True,
-        disable=not console.is_terminal,
-    ) as bar:
+    with progress_bar("finding the board") as bar:
         task = bar.add_task("pairs", total=len(lefts))
         rig = calibrate_stereo(
             lefts,

@@ -15,25 +15,12 @@ from pathlib import Path
 
 import click
 import numpy as np
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from visuoteach.cli._app import app, console
+from visuoteach.cli._app import app, console, progress_bar
 from visuoteach.errors import InvalidInputError
 
 CELLS = click.Choice(["sim"])
-
-
-def _progress(label: str) -> Progress:
-    return Progress(
-        TextColumn(label),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        console=console,
-        transient=True,
-        disable=not console.is_terminal,
-    )
 
 
 class _CountingDriver:
@@ -87,7 +74,7 @@ def _sim_session(robot: str, seed: int, rig_path: Path | None, calib_views: int)
         if rig is not None:
             session.rig = rig
         else:
-            with tempfile.TemporaryDirectory(prefix="visuoteach-calib-") as tmp, _progress("calibrating") as bar:
+            with tempfile.TemporaryDirectory(prefix="visuoteach-calib-") as tmp, progress_bar("calibrating") as bar:
                 task = bar.add_task("pairs", total=calib_views)
                 rig = calibrate_rig(
                     session,
@@ -153,7 +140,7 @@ def register(
             write_rig(session.rig, save_rig)
             console.print(f"wrote {save_rig}", highlight=False)
         driver = session.robots[robot]
-        with _progress(f"registering {robot}") as bar:
+        with progress_bar(f"registering {robot}") as bar:
             task = bar.add_task("poses", total=poses)
             counted = _CountingDriver(driver, lambda n: bar.update(task, completed=min(n - 1, poses)))
             reg = register_robot(
@@ -232,7 +219,7 @@ def estimate_noise(
     session, source = _sim_session(robot, seed, rig_path, calib_views)
     try:
         driver = session.robots[robot]
-        with _progress(f"moving {robot}'s tool {length_mm:g} mm") as bar:
+        with progress_bar(f"moving {robot}'s tool {length_mm:g} mm") as bar:
             ticks = int(np.ceil(duration_s * 10))
             task = bar.add_task("sim time", total=ticks)
             clock = _ReportingClock(session.clock, lambda s: bar.update(task, completed=min(ticks, int(s * 10))))

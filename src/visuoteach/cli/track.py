@@ -5,10 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import click
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from visuoteach.cli._app import app, console
+from visuoteach.cli._app import app, console, progress_bar
 from visuoteach.errors import InvalidInputError
 from visuoteach.vision.rigfile import load_rig
 from visuoteach.vision.sources import IMAGE_SUFFIXES, open_stereo
@@ -119,15 +118,7 @@ def track(
         total = min(total, max_frames)
     source = open_stereo(left, right, rate_hz=rate_hz, tolerance_s=tolerance_s)
     try:
-        with Progress(
-            TextColumn("tracking"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TimeElapsedColumn(),
-            console=console,
-            transient=True,
-            disable=not console.is_terminal,
-        ) as bar:
+        with progress_bar("tracking") as bar:
             task = bar.add_task("pairs", total=total)
             summary = track_stereo(
                 source,

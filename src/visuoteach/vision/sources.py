@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import re
 import time
+from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Protocol
@@ -343,7 +344,7 @@ def _check_sizes(left: MonoStream, right: MonoStream, what: str) -> tuple[int, i
     return left.image_size
 
 
-class _PairsBase:
+class _PairsBase(ABC):
     left: MonoStream
     right: MonoStream
     _size: tuple[int, int]
@@ -354,8 +355,9 @@ class _PairsBase:
         """``(width, height)`` of both streams' images."""
         return self._size
 
+    @abstractmethod
     def read(self) -> StereoFrame | None:
-        raise NotImplementedError
+        """The next pair, or None at the end (each pairing rule is a subclass)."""
 
     def close(self) -> None:
         """Close both streams."""
