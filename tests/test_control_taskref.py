@@ -85,3 +85,21 @@ def test_primitive_slice_keeps_jaw_changes_relative_to_the_previous_primitive(mo
 def test_unknown_tool_is_an_error(model):
     with pytest.raises(InvalidInputError, match="driver_c"):
         task_reference(model, {"driver_c": "C"})
+
+
+def test_a_tool_in_the_object_frame_during_a_static_hold_uses_where_the_object_was_left(model):
+    """In a hold where the holder is static, the object stays where the previous primitive left it."""
+    from dataclasses import replace
+
+    p3, p4 = model.primitives[2], model.primitives[3]
+    # Make A's hold in primitive 4 a motion learnt in the needle frame (as vision noise can make it).
+    a4 = replace(p3.streams["A"], static=False)
+    assert a4.frame == "needle"
+    m = replace(
+        model, primitives=(*model.primitives[:3], replace(p4, streams={**p4.streams, "A": a4}), model.primitives[4])
+    )
+    ref = task_reference(m, {"A": "A", "B": "B"})
+    a = next(tr for tr in ref.primitives[3].tracks if tr.robot == "A")
+    T_end, _ = p3.streams["B"].at(1.0)
+    assert a.frame == "mandrel"
+    assert np.allclose(a.T_frame_target, T_end[0] @ a4.T)

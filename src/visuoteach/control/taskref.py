@@ -13,7 +13,9 @@ Per primitive and per tool that a robot holds, one :class:`~visuoteach.control.r
   same phase: ``T_task_tool(s) = T_task_object(s) @ T_object_tool(s)``. The holder's reference is in the
   task frame, so the result is too, and the executor (which takes one frame pose per primitive) does not
   need the moving object's pose. This composition is exact because the primitive runs lock-step (one
-  speed schedule for all its tracks, the tools' phases aligned jointly by DTW when learning);
+  speed schedule for all its tracks, the tools' phases aligned jointly by DTW when learning). When the
+  holder holds still (learnt static, its subject itself), the object is where the last primitive that
+  moved it in the task frame left it (its reference at phase 1);
 - **static**: the stream's flag (the robot holds where it is);
 - **jaws** (of tools closed in some primitive, i.e. with a jaw): ``jaw_start`` is the tool's state in the
   primitive when it differs from the state in the previous primitive (the first primitive sets every
@@ -127,18 +129,20 @@ def _in_task_frame(model: TaskModel, prim: PrimitiveModel, st: StreamModel) -> t
     if st.static or model.object is None or st.frame != model.object:
         return st.frame, st.T
     holders = [o for o in prim.streams.values() if o.tool != st.tool and o.subject == model.object]
-    if not holders:
-        raise InvalidInputError(
-            f"task reference: primitive {prim.index + 1}, tool {st.tool!r} is learnt in the frame of "
-            f"{model.object!r}, which no other tool holds in that primitive"
-        )
-    holder = holders[0]
-    if holder.frame == model.object:
-        raise InvalidInputError(
-            f"task reference: primitive {prim.index + 1}, the holder's reference is not in a task frame"
-        )
-    if holder.static:
-        T_task_obj = np.broadcast_to(holder.T[0], st.T.shape)
-    else:
+    if holders and holders[0].frame != model.object:
+        holder = holders[0]
+        if holder.static:
+            return holder.frame, np.broadcast_to(holder.T[0], st.T.shape) @ st.T
         T_task_obj, _ = holder.at(st.s)
-    return holder.frame, T_task_obj @ st.T
+        return holder.frame, T_task_obj @ st.T
+    # The holder holds still (a hold, learnt as a static tool): the object stays where the last primitive
+    # that moved it left it.
+    for prev in reversed(model.primitives[: prim.index]):
+        moved = [o for o in prev.streams.values() if o.subject == model.object and o.frame != model.object]
+        if moved:
+            T_end, _ = moved[0].at(1.0)
+            return moved[0].frame, T_end[0] @ st.T
+    raise InvalidInputError(
+        f"task reference: primitive {prim.index + 1}, tool {st.tool!r} is learnt in the frame of "
+        f"{model.object!r}, which no tool holds in a task frame in that primitive or before"
+    )

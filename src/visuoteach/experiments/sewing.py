@@ -1,0 +1,911 @@
+"""Task 2 of the paper: bimanual sewing, demonstrated by a person seen by the cameras, reproduced by robots.
+
+**Demonstrations** (:func:`record_demonstrations`): the demonstration variant of the cell (hand-held
+drivers, the mandrel on a stand). Each demonstration is one cycle of the simulated person
+(:func:`~visuoteach.sim.demonstrate`) on slot pair 0, played onto the cell's free bodies; the stereo
+frames the cameras deliver are tracked by the real :class:`~visuoteach.vision.tracker.Tracker` through a
+calibrated rig, and written with :class:`~visuoteach.demo.recording.Recorder` (tool poses, the person's
+jaw events, metadata with the initial states, the object ``"needle"``, the task frame ``"mandrel"`` and
+the grasp of driver A measured by :func:`~visuoteach.vision.needle.detect_needle_grasp` on the first
+frame). :func:`learn_demonstrations` reads them back and fits the :class:`~visuoteach.learn.TaskModel`.
+All demonstrations are on pair 0: the learnt references are relative to that pair's stitch frame, which
+the design file maps to any other pair.
+
+**Reproduction** (:func:`run_stitches`): the robots cell, calibrated and registered by
+:mod:`visuoteach.experiments.session`. Per stitch: drivers A and B go to their start postures; arm C
+presents the slot pair (:func:`~visuoteach.sim.robot.present_slot_pair`) from a home pose perturbed a
+little (the mandrel pose varies); the needle is put in A's jaws with a random grasp offset; the grasp is
+re-detected by vision; the executor runs the five primitives of :func:`~visuoteach.control.taskref.task_reference`
+under servoing, in the frame ``T_cam_mandrel @ T_mandrel_stitch(pair) @ inv(T_mandrel_stitch(0))`` from
+the tracked mandrel. Between primitives the grasps follow the handovers (the new holder's grasp from the
+two drivers' tracked poses while both hold the needle). The needle passes between the drivers as the
+simulated jaws open and close (a cell hook); the ground truth (needle, mandrel, drivers) is logged every
+tick and judged by :func:`~visuoteach.sim.check_stitch`. An executor abort fails the stitch with the
+executor's reason (:data:`EXECUTOR_REASONS`). Seeds per stitch (grasp, mandrel pose, camera noise) are
+recorded in the result.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
+
+from visuoteach.demo.events import ToolEvent
+from visuoteach.demo.recording import Recorder
+from visuoteach.errors import InvalidInputError
+from visuoteach.experiments.session import Session, VisionSource
+from visuoteach.geometry import se3
+from visuoteach.learn.task import TaskModel, fit_task
+from visuoteach.sim import SewingTolerances, StitchResult, check_stitch, demonstrate
+from visuoteach.sim.layout import T_WORLD_MANDREL
+from visuoteach.vision.camera import StereoRig
+from visuoteach.vision.needle import NeedleNotFoundError, detect_needle_grasp
+
+__all__ = [
+    "EXECUTOR_REASONS",
+    "DemoRecord",
+    "SewingConfig",
+    "SewingResult",
+    "StitchOutcome",
+    "flange_roll_range",
+    "learn_demonstrations",
+    "record_demonstrations",
+    "run_stitches",
+    "start_posture",
+    "usable",
+]
+
+ProgressFn = Callable[[str], None]
+DEMO_TOOLS = ("driver_a", "driver_b", "mandrel")
+
+
+@dataclass(frozen=True)
+class DemoRecord:
+    """One recorded demonstration.
+
+    Attributes
+    ----------
+    path : Path
+        The recording (bag directory).
+    seed : int
+        Seed of the simulated person.
+    duration_s : float
+        Length of the cycle (s).
+    grasp_source : str
+        ``"vision"``, or ``"nominal (why)"`` when vision did not find the needle and the design's grasp
+        was recorded.
+    grasp_error_m, grasp_error_rad : float
+        The recorded grasp of driver A against the true one (needle origin distance, angle).
+    grasp_residual_px : float
+        The grasp fit's RMS residual (pixels), NaN when not found.
+    tracking_error_m : dict of str to float
+        Per tool, the median distance of the tracked poses from the truth at their capture times (m).
+    lost_fraction : dict of str to float
+        Per tool, the fraction of frames without a pose.
+    """
+
+    path: Path
+    seed: int
+    duration_s: float
+    grasp_source: str
+    grasp_error_m: float
+    grasp_error_rad: float
+    grasp_residual_px: float
+    tracking_error_m: dict[str, float] = field(default_factory=dict)
+    lost_fraction: dict[str, float] = field(default_factory=dict)
+
+
+def record_demonstrations(
+    session: Session,
+    rig: StereoRig,
+    out_dir: str | Path,
+    n_demos: int,
+    *,
+    seed: int = 0,
+    pair: int = 0,
+    progress: ProgressFn | None = None,
+) -> list[DemoRecord]:
+    """Record ``n_demos`` demonstrations seen by the cameras of a demonstration-cell session.
+
+    Parameters
+    ----------
+    session : Session
+        Of ``sewing_cell("demonstration")``.
+    rig : StereoRig
+        The calibrated rig (:func:`~visuoteach.experiments.session.calibrate_rig`).
+    out_dir : path
+        Recordings go to ``out_dir/demo_<k>``.
+    n_demos : int
+    seed : int
+        Demonstration ``k`` is the person's cycle with seed ``seed + k``.
+    pair : int
+        The slot pair sewn.
+    """
+    if n_demos < 1:
+        raise InvalidInputError(f"record demonstrations: n_demos must be >= 1, got {n_demos}")
+    cell, camera = session.cell, session.camera
+    if cell.arms:
+        raise InvalidInputError("record demonstrations: needs the demonstration cell (hand-held tools)")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    source = VisionSource(camera, rig, [session.tools[t] for t in DEMO_TOOLS])
+    T_cam_world = se3.inv(camera.T_world_camera("left"))
+    records = []
+    try:
+        for k in range(n_demos):
+            if progress is not None:
+                progress(f"demonstration {k + 1}/{n_demos}")
+            demo = demonstrate(cell.design, cell.needle, 1, T_WORLD_MANDREL, seed=seed + k, pairs=[pair])
+            records.append(_record_one(session, source, demo, T_cam_world, out / f"demo_{k}", seed + k))
+    finally:
+        source.close()
+    return records
+
+
+def _record_one(session: Session, source: VisionSource, demo, T_cam_world, path: Path, seed: int) -> DemoRecord:
+    cell, camera, rig = session.cell, session.camera, source.tracker.rig
+    # Start on the next camera period, after the frames of the previous demonstration are out.
+    t0 = float(np.ceil((cell.t + 0.3) * 10.0) / 10.0)
+    for name, T in demo.bodies().items():
+        cell.play(name, demo.times + t0, T)
+    cell.schedule_jaws([ToolEvent(e.t + t0, e.tool, e.state) for e in demo.events])
+    cell.advance_to(t0 - 0.15)
+    while camera.poll() is not None:  # frames of the hand-over from the previous demonstration
+        pass
+    source.tracker.reset()
+    t_end = t0 + float(demo.times[-1])
+    poses, first_frame = [], None
+    n_frames = 0
+    while True:
+        cell.advance_to(cell.t + 0.005)
+        while (frame := camera.poll()) is not None:
+            if frame.left.t_capture < t0:
+                continue
+            if frame.left.t_capture > t_end:
+                break
+            n_frames += 1
+            got = source.tracker.step(frame)
+            if first_frame is None:
+                first_frame = (frame, {p.tool: p for p in got})
+            poses.extend(got)
+        if cell.t > t_end + camera.config.latency_s + 2.0 / camera.config.rate_hz:
+            break
+    for name in demo.bodies():
+        cell.stop(name)
+    # The grasp, measured on the first frame (the paper detects it at the start of each cycle). On the
+    # rendered 640 x 480 frames the needle is a wire a pixel wide; when vision does not find it, the
+    # design's nominal grasp is recorded instead, and the metadata says so.
+    grasp, grasp_source, g_res = _detect_grasp(rig, first_frame, "driver_a", cell.needle)
+    true = demo.T_tool_needle_a[0]
+    g_err = float(se3.translation_distance(grasp, true))
+    g_rad = float(se3.rotation_angle(grasp, true))
+    t_grasp = first_frame[0].left.t_capture if first_frame is not None else t0
+    grasps = [{"t": float(t_grasp), "tool": "driver_a", "T_tool_object": grasp}]
+    meta = {
+        "task": "sewing",
+        "rig": "simulated stereo rig",
+        "initial_states": dict(demo.initial_states),
+        "initial_holder": demo.initial_holder,
+        "object": "needle",
+        "task_frame": "mandrel",
+        "grasps": grasps,
+        "grasp_source": grasp_source,
+        "sim_seed": seed,
+    }
+    with Recorder(path, list(DEMO_TOOLS), meta) as rec:
+        events = [ToolEvent(e.t + t0, e.tool, e.state) for e in demo.events]
+        merged = sorted([(p.t, 0, p) for p in poses] + [(e.t, 1, e) for e in events], key=lambda x: (x[0], x[1]))
+        for _, kind, item in merged:
+            if kind == 0:
+                if item.ok:
+                    rec.write_pose(item)
+            else:
+                rec.write_event(item)
+    # Tracking against the truth at the capture times.
+    err, lost = {}, {}
+    for tool in DEMO_TOOLS:
+        mine = [p for p in poses if p.tool == tool]
+        ok = [p for p in mine if p.ok]
+        lost[tool] = 1.0 - len(ok) / max(n_frames, 1)
+        if ok:
+            truth = demo.poses_at(np.array([p.t - t0 for p in ok]))[tool]
+            e = se3.translation_distance(np.stack([p.T_cam_tool for p in ok]), T_cam_world @ truth)
+            err[tool] = float(np.median(e))
+        else:
+            err[tool] = float("nan")
+    return DemoRecord(path, seed, float(demo.times[-1]), grasp_source, g_err, g_rad, g_res, err, lost)
+
+
+def _detect_grasp(rig: StereoRig, first_frame, tool: str, needle) -> tuple[NDArray[np.float64], str, float]:
+    """``(T_tool_needle, source, residual_px)``: vision's grasp on the frame, or the nominal one."""
+    if first_frame is None:
+        return needle.T_tool_needle(), "nominal (no frame)", float("nan")
+    frame, got = first_frame
+    pose = got.get(tool)
+    if pose is None or not pose.ok:
+        return needle.T_tool_needle(), f"nominal ({tool} not tracked)", float("nan")
+    try:
+        g = detect_needle_grasp(rig, (frame.left.image, frame.right.image), pose.T_cam_tool, needle)
+    except NeedleNotFoundError as exc:
+        return needle.T_tool_needle(), f"nominal (vision: {exc})", float("nan")
+    return g.T_tool_needle, "vision", float(g.residual_px)
+
+
+def usable(demo, min_poses: int = 3) -> str | None:
+    """Why a read-back demonstration cannot be learnt from (a tool with fewer than ``min_poses`` tracked
+    poses in one of its primitives: vision lost it there), or None when it can."""
+    from visuoteach.demo.segment import segment
+
+    for seg in segment(demo):
+        for tool, t in demo.times.items():
+            n = int(np.count_nonzero((t >= seg.t0) & (t <= seg.t1)))
+            if n < min_poses:
+                return f"{tool} tracked in {n} frames of primitive {seg.index + 1} ({seg.t0:.2f}-{seg.t1:.2f} s)"
+    return None
+
+
+def learn_demonstrations(
+    paths: Sequence[str | Path], model_path: str | Path | None = None, **fit_kwargs
+) -> tuple[TaskModel, dict[str, str]]:
+    """Read the recordings back and learn the task (``fit_kwargs`` go to :func:`~visuoteach.learn.fit_task`),
+    saved as JSON to ``model_path`` when given. Recordings in which vision lost a tool for a whole
+    primitive are left out (:func:`usable`); returns the model and, per recording left out, why."""
+    from visuoteach.demo.recording import read_recording
+
+    demos, dropped = [], {}
+    for p in paths:
+        d = read_recording(p)
+        why = usable(d)
+        if why is None:
+            demos.append(d)
+        else:
+            dropped[str(p)] = why
+    if len(demos) < 2:
+        raise InvalidInputError(f"sewing: fewer than 2 usable demonstrations ({dropped})")
+    model = fit_task(demos, **fit_kwargs)
+    if model_path is not None:
+        model.save(model_path)
+    return model, dropped
+
+
+# -- reproduction ---------------------------------------------------------------------------------------
+
+#: The executor's abort reasons as stitch failure reasons (the sewing check's names where it has one).
+EXECUTOR_REASONS = {
+    "joint_limit": "joint limit",
+    "vision_watchdog": "tracking lost",
+    "unreachable": "unreachable",
+    "workspace": "workspace",
+    "speed_limit": "speed limit",
+    "divergence": "divergence",
+}
+
+
+@dataclass(frozen=True)
+class SewingConfig:
+    """Settings of the reproduction.
+
+    Attributes
+    ----------
+    stitches : int
+        Stitches reproduced (the paper: 8).
+    seed : int
+        Per stitch ``i`` the seeds ``[seed, i]`` draw its grasp offset and mandrel pose.
+    grasp_slip_rad, grasp_tilt_rad : float
+        1-sigma of the needle's grasp offset in A's jaws: along its arc and about the jaws' axis.
+    mandrel_m, mandrel_rad : float
+        1-sigma of the perturbation of arm C's home flange pose (the mandrel pose).
+    servo : bool
+    constant_speed : bool
+        Run at demonstration speed (no speed schedule).
+    tolerances : SewingTolerances or None
+        Of the sewing check (its defaults when None).
+    fault : {"blackout", "joint_limit"} or None
+        A forced fault in the first stitch: the cameras deliver black frames from ``fault_at_s`` into
+        primitive 1 on; or arm A starts with joint 7 ``fault_q7_margin_rad`` from the limit the task's
+        roll turns it towards.
+    fault_at_s : float
+    fault_q7_margin_rad : float
+    executor_kwargs : dict
+        Passed to :class:`~visuoteach.control.executor.Executor`.
+    """
+
+    stitches: int = 8
+    seed: int = 0
+    grasp_slip_rad: float = 0.03
+    grasp_tilt_rad: float = float(np.radians(1.5))
+    mandrel_m: float = 0.001
+    mandrel_rad: float = float(np.radians(0.5))
+    servo: bool = True
+    constant_speed: bool = False
+    tolerances: SewingTolerances | None = None
+    fault: str | None = None
+    fault_at_s: float = 0.5
+    fault_q7_margin_rad: float = 0.1
+    executor_kwargs: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.stitches < 1:
+            raise InvalidInputError(f"sewing: stitches must be >= 1, got {self.stitches}")
+        if self.fault not in (None, "blackout", "joint_limit"):
+            raise InvalidInputError(f"sewing: unknown fault {self.fault!r} (blackout, joint_limit)")
+
+
+@dataclass(frozen=True)
+class StitchOutcome:
+    """One reproduced stitch.
+
+    Attributes
+    ----------
+    index, pair : int
+        Stitch number and slot pair.
+    success : bool
+    reason : str or None
+        A sewing-check reason (:data:`visuoteach.sim.REASONS`) or an executor abort
+        (:data:`EXECUTOR_REASONS` values); None on success.
+    detail : str
+    failed_primitive : str or None
+        The primitive the executor aborted in.
+    cycle_time_s : float
+        Clock time from the first primitive's start to the last one's end (s).
+    primitive_durations_s : tuple of float
+    seeds : dict of str to int or list
+        What was drawn, to replay the stitch.
+    grasp_offset_rad : tuple of float
+        The drawn (slip, tilt) of the needle in A's jaws.
+    grasp_source : str
+        ``"vision"`` or ``"nominal (why)"``.
+    check : StitchResult or None
+        The sewing check's verdict on what was done; after an executor abort it judges the partial
+        stitch (for diagnosis: how far the needle got, its clearance), the stitch's verdict is the abort.
+    max_tracking_error_m : dict of str to float
+        Per robot, the largest servo error over the primitives.
+    """
+
+    index: int
+    pair: int
+    success: bool
+    reason: str | None
+    detail: str
+    failed_primitive: str | None
+    cycle_time_s: float
+    primitive_durations_s: tuple[float, ...]
+    seeds: dict
+    grasp_offset_rad: tuple[float, float]
+    grasp_source: str
+    check: StitchResult | None
+    max_tracking_error_m: dict[str, float]
+
+
+@dataclass(frozen=True)
+class SewingResult:
+    """The stitches of a run and its settings."""
+
+    stitches: tuple[StitchOutcome, ...]
+    config: SewingConfig
+    demo_duration_s: float
+
+    @property
+    def success_rate(self) -> float:
+        return float(np.mean([s.success for s in self.stitches]))
+
+    @property
+    def mean_cycle_time_s(self) -> float:
+        done = [s.cycle_time_s for s in self.stitches if s.failed_primitive is None]
+        return float(np.mean(done)) if done else float("nan")
+
+
+class _NeedleHands:
+    """Cell hook: the needle passes to the other driver when its holder opens while the other is closed,
+    stays where it is (in the fabric) when no driver holds it, and is taken by a driver closing within
+    ``grab_m`` of the wire. Logs the ground truth every tick."""
+
+    def __init__(self, cell, grab_m: float = 0.0015):
+        self.cell, self.grab_m = cell, grab_m
+        self.drivers = ("driver_a", "driver_b")
+        self.log: list[tuple] = []
+        self.logging = False
+        self.enabled = True
+
+    def __call__(self, t: float) -> None:
+        if not self.enabled:
+            return
+        c = self.cell
+        h = c.needle_holder
+        if h is not None and not c.jaw_closed(h):
+            other = [d for d in self.drivers if d != h and c.jaw_closed(d)]
+            if other:
+                c.attach_needle(other[0])
+            else:
+                c.release_needle()
+        elif h is None:
+            for d in self.drivers:
+                if c.jaw_closed(d) and self._near(d):
+                    c.attach_needle(d)
+                    break
+        if self.logging:
+            self.log.append((t, c.pose("needle"), c.pose("mandrel"), c.pose("driver_a"), c.pose("driver_b")))
+
+    def _near(self, d: str) -> bool:
+        c = self.cell
+        p = se3.inv(c.pose("needle")) @ c.pose(d)
+        rho = float(np.hypot(p[0, 3], p[1, 3]))
+        return abs(rho - c.needle.radius_m) < self.grab_m and abs(p[2, 3]) < self.grab_m
+
+
+class _Tap:
+    """The session camera as the reproduction's vision sees it: keeps the last frame (for the grasp
+    detection) and blacks frames out in a window when a fault is forced."""
+
+    def __init__(self, camera):
+        self.camera = camera
+        self.last = None
+        self.black: tuple[float, float] | None = None
+
+    def poll(self):
+        f = self.camera.poll()
+        if f is None:
+            return None
+        if self.black is not None and self.black[0] <= f.left.t_capture < self.black[1]:
+            black = [dataclasses.replace(fr, image=np.zeros_like(fr.image)) for fr in (f.left, f.right)]
+            f = dataclasses.replace(f, left=black[0], right=black[1])
+        self.last = f
+        return f
+
+
+def _wait(clock, dt_s: float) -> None:
+    clock.sleep_until(clock.now() + dt_s)
+
+
+def _go_home(session: Session, arm: str, q: NDArray[np.float64], timeout_s: float = 4.0) -> None:
+    """Joint move back to a start posture (the arm's servo limits the speed)."""
+    robot, clock = session.robots[arm], session.clock
+    robot.command_joints(q)
+    t_end = clock.now() + timeout_s
+    while clock.now() < t_end and np.max(np.abs(robot.state().q - q)) > 1e-5:
+        _wait(clock, 0.01)
+    robot.rest_q = q.copy()
+
+
+def run_stitches(
+    session: Session,
+    model: TaskModel,
+    config: SewingConfig | None = None,
+    progress: ProgressFn | None = None,
+) -> SewingResult:
+    """Reproduce ``config.stitches`` stitches in a calibrated session with arms A and B registered (see
+    the module docstring)."""
+    from visuoteach.control.executor import Executor, SafetyConfig
+    from visuoteach.control.reference import TaskReference
+    from visuoteach.control.taskref import task_reference
+    from visuoteach.sim.robot import present_slot_pair
+
+    cfg = config or SewingConfig()
+    ex_kwargs = dict(cfg.executor_kwargs)
+    # The vision watchdog counts camera periods: this camera's.
+    ex_kwargs.setdefault("safety", SafetyConfig(camera_period_s=1.0 / session.camera.config.rate_hz))
+    if session.rig is None:
+        raise InvalidInputError("sewing: the session's rig is not calibrated")
+    missing = [a for a in ("A", "B") if a not in session.registrations]
+    if missing:
+        raise InvalidInputError(f"sewing: robots {missing} are not registered")
+    cell, clock, design, needle = session.cell, session.clock, session.cell.design, session.cell.needle
+    tap = _Tap(session.camera)
+    source = VisionSource(tap, session.rig, [session.tools[t] for t in DEMO_TOOLS])  # type: ignore[arg-type]
+    hands = _NeedleHands(cell)
+    cell.add_hook(hands)
+    q_home = {a: cell.arms[a].q_home.copy() for a in ("A", "B")}
+    robot_c = session.robots["C"]
+    T_c_home = robot_c.state().T_base_ee
+    reference = task_reference(model, {"driver_a": "A", "driver_b": "B"}, constant_speed=cfg.constant_speed)
+    rolls = {}
+    for a in ("A", "B"):
+        r = session.robots[a]
+        rolls[a] = flange_roll_range(reference, a, r.T_ee_tool, needle.T_tool_needle())
+        q_home[a], _ = start_posture(r, q_home[a], rolls[a])
+    if cfg.fault == "joint_limit":
+        # Joint 7 started where the insert's roll drives it through its limit.
+        lo7, hi7 = session.robots["A"].joint_limits[6]
+        lo, hi = rolls["A"]
+        q_home["A"][6] = hi7 - cfg.fault_q7_margin_rad if hi > -lo else lo7 + cfg.fault_q7_margin_rad
+    T_ms0_inv = se3.inv(design.T_mandrel_stitch(0))
+    outcomes = []
+    try:
+        for i in range(cfg.stitches):
+            pair = i % len(design.pairs)
+            if progress is not None:
+                progress(f"stitch {i + 1}/{cfg.stitches} (pair {pair})")
+            rng = np.random.default_rng([cfg.seed, i])
+            # The set-up of the stitch: drivers at their start postures, the pair presented, a needle
+            # loaded in A's jaws with a grasp that differs from the nominal one.
+            cell.release_needle()
+            cell.set_jaw("driver_b", False)
+            for a in ("A", "B"):
+                _go_home(session, a, q_home[a])
+            dT = se3.from_rotvec(rng.normal(0, cfg.mandrel_rad, 3), rng.normal(0, cfg.mandrel_m, 3))
+            present_slot_pair(robot_c, clock, design, pair, T_c_home @ dT)
+            slip, tilt = rng.normal(0, cfg.grasp_slip_rad), rng.normal(0, cfg.grasp_tilt_rad)
+            T_grasp = se3.from_rotvec([0.0, tilt, 0.0]) @ needle.T_tool_needle(needle.grasp_angle_rad + slip)
+            cell.set_jaw("driver_a", True)
+            cell.attach_needle("driver_a", T_grasp)
+            source.poll()
+            _wait(clock, 0.5)
+            source.poll()
+            got = dict(source.latest)
+            grasp_a, grasp_source, _ = _detect_grasp(
+                session.rig, (tap.last, got) if tap.last else None, "driver_a", needle
+            )
+
+            def frame_slot(pair=pair):
+                pose = source.latest.get("mandrel")
+                if pose is None or not pose.ok:
+                    raise InvalidInputError("sewing: the mandrel is not tracked")
+                return pose.T_cam_tool @ design.T_mandrel_stitch(pair) @ T_ms0_inv
+
+            ex = Executor(
+                {a: session.robots[a] for a in ("A", "B")},
+                clock,
+                source,
+                tools={"A": "driver_a", "B": "driver_b"},
+                T_cam_base={a: session.T_cam_base(a) for a in ("A", "B")},
+                servo=cfg.servo,
+                **ex_kwargs,
+            )
+            if cfg.fault == "blackout" and i == 0:
+                tap.black = (clock.now() + cfg.fault_at_s, np.inf)
+            grasps = {"A": grasp_a}
+            hands.log.clear()
+            hands.logging = True
+            prim_out = []
+            jaws: tuple = ()
+            for prim in reference.primitives:
+                res = ex.run(TaskReference((prim,)), frames={"mandrel": frame_slot}, grasps=grasps)
+                out, jaws = res.outcomes[0], res.jaw_events
+                prim_out.append(out)
+                if not out.ok:
+                    break
+                grasps = _handover_grasps(prim, source, grasps)
+            hands.logging = False
+            tap.black = None
+            jaw_events = [ToolEvent(t, {"A": "driver_a", "B": "driver_b"}[r], st) for t, r, st in jaws]
+            outcomes.append(
+                _judge(i, pair, prim_out, hands.log, jaw_events, design, needle, cfg, (slip, tilt), grasp_source)
+            )
+    finally:
+        source.close()
+        hands.enabled = False
+    demo_T = float(sum(p.demo_duration_s for p in model.primitives))
+    return SewingResult(tuple(outcomes), cfg, demo_T)
+
+
+def _handover_grasps(prim, source: VisionSource, grasps: dict) -> dict:
+    """After a primitive in which both jaws were closed, the grasp of the driver that keeps the needle:
+    while both hold it rigidly, ``T_new_needle = inv(T_cam_new) @ T_cam_old @ T_old_needle`` from the
+    tracked poses (as learning takes it from the demonstrations)."""
+    closed = {tr.robot for tr in prim.tracks if tr.static or tr.jaw_start == "closed"}
+    if len(grasps) != 1 or closed != {"A", "B"}:
+        return grasps
+    ((old, T_old),) = grasps.items()
+    new = "B" if old == "A" else "A"
+    tool = {"A": "driver_a", "B": "driver_b"}
+    po, pn = source.latest.get(tool[old]), source.latest.get(tool[new])
+    if po is None or pn is None or not (po.ok and pn.ok):
+        return {**grasps, new: T_old}  # nothing better; the executor will hold for vision anyway
+    return {old: T_old, new: se3.inv(pn.T_cam_tool) @ po.T_cam_tool @ T_old}
+
+
+def flange_roll_range(
+    reference, robot: str, T_ee_tool: NDArray[np.float64], grasp: NDArray[np.float64]
+) -> tuple[float, float]:
+    """The lowest and highest cumulative roll of a robot's flange about its own axis over a task, from
+    its start (rad): what its last joint must have room for.
+
+    The flange poses are the reference's tool targets (object targets through the nominal ``grasp``);
+    the roll is the sum of the relative rotations' components about the flange's ``z``.
+    """
+    rolls = [0.0]
+    T_prev = None
+    for prim in reference.primitives:
+        for tr in prim.tracks:
+            if tr.robot != robot or tr.static:
+                continue
+            T = tr.T_frame_target if tr.target == "tool" else tr.T_frame_target @ se3.inv(grasp)
+            T_fl = T @ se3.inv(T_ee_tool)
+            seq = T_fl if T_prev is None else np.concatenate([T_prev[None], T_fl])
+            dR = np.swapaxes(seq[:-1, :3, :3], 1, 2) @ seq[1:, :3, :3]
+            dz = Rotation.from_matrix(dR).as_rotvec()[:, 2]
+            rolls.extend(rolls[-1] + np.cumsum(dz))
+            T_prev = T_fl[-1]
+    return float(min(rolls)), float(max(rolls))
+
+
+def start_posture(
+    robot, q_home: NDArray[np.float64], roll_range: tuple[float, float], margin_rad: float = 0.1
+) -> tuple[NDArray[np.float64], bool]:
+    """The start posture of an arm whose last joint must turn over ``roll_range`` (rad) during the task:
+    its home posture, or the same flange pose with the spherical wrist flipped (``q5 -/+ pi``,
+    ``q6 -> -q6``, ``q7 -/+ pi``) when that leaves joint 7 room for the whole range and joint 5 half a
+    radian from its limits (home otherwise); returns it and whether it is the flipped one. (The insert
+    rolls the driver about its shaft by a large angle; from the home posture arm A's joint 7 can run
+    into its limit.)
+    """
+    lim = robot.joint_limits
+    candidates = [np.asarray(q_home, dtype=float).copy()]
+    for sign in (-1.0, 1.0):
+        q = candidates[0].copy()
+        q[4] += sign * np.pi
+        q[5] = -q[5]
+        q[6] += sign * np.pi
+        if np.all(q >= lim[:, 0] + margin_rad) and np.all(q <= lim[:, 1] - margin_rad):
+            T, T0 = robot.forward_kinematics(q), robot.forward_kinematics(candidates[0])
+            if se3.translation_distance(T, T0) < 1e-6 and se3.rotation_angle(T, T0) < 1e-6:
+                candidates.append(q)
+    lo, hi = roll_range
+
+    def room(q):
+        # Joint 7's room beyond the roll; a flip that leaves joint 5 near its limit is no better.
+        wrist = min(q[4] - lim[4, 0], lim[4, 1] - q[4]) - 0.5
+        return min(q[6] + lo - lim[6, 0], lim[6, 1] - (q[6] + hi), wrist)
+
+    best = max(range(len(candidates)), key=lambda k: room(candidates[k]))
+    if best > 0 and room(candidates[best]) <= 0:
+        best = 0  # neither fits: keep the home posture (and let the executor's check say where it fails)
+    return candidates[best], best > 0
+
+
+def _judge(i, pair, prim_out, log, jaw_events, design, needle, cfg, offset, grasp_source) -> StitchOutcome:
+    durations = tuple(o.duration_s for o in prim_out)
+    cycle = float(prim_out[-1].t_end - prim_out[0].t_start) if prim_out else float("nan")
+    max_err: dict[str, float] = {}
+    for o in prim_out:
+        for r, e in o.max_tracking_error_m.items():
+            max_err[r] = max(max_err.get(r, 0.0), float(e))
+    seeds = {"stitch": [cfg.seed, i]}
+    bad = next((o for o in prim_out if not o.ok), None)
+    check = _check(log, jaw_events, pair, design, needle, cfg) if len(log) > 1 else None
+    if bad is not None:
+        reason = EXECUTOR_REASONS.get(bad.reason, bad.reason)
+        return StitchOutcome(
+            i, pair, False, reason, bad.detail, bad.name, cycle, durations, seeds, offset, grasp_source, check, max_err
+        )
+    return StitchOutcome(
+        i, pair, check.success, check.reason, check.detail, None, cycle, durations, seeds, offset, grasp_source,
+        check, max_err,
+    )  # fmt: skip
+
+
+def _check(log, jaw_events, pair, design, needle, cfg) -> StitchResult:
+    t, Tn, Tm, Ta, Tb = (np.array(x) if k == 0 else np.stack(x) for k, x in enumerate(zip(*log, strict=True)))
+    return check_stitch(
+        t,
+        Tn,
+        Tm,
+        pair,
+        design,
+        needle,
+        tool_poses={"driver_a": Ta, "driver_b": Tb},
+        events=jaw_events,
+        initial_states={"driver_a": "closed", "driver_b": "open"},
+        initial_holder="driver_a",
+        tolerances=cfg.tolerances,
+    )
+
+
+# -- the whole experiment -------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """Task 2 end to end (``visuoteach experiment sewing``).
+
+    Attributes
+    ----------
+    demos : int
+        Demonstrations recorded (the paper: 5).
+    sewing : SewingConfig
+        The reproduction (its ``stitches``: the paper's 8).
+    constant_stitches : int
+        Stitches also run at constant demonstration speed, for the cycle-time comparison.
+    camera_rate_hz : float
+    cell_seed : int
+        Seeds the cells' kinematic errors.
+    calibration_views : int
+    register_poses : int
+    """
+
+    demos: int = 5
+    sewing: SewingConfig = field(default_factory=SewingConfig)
+    constant_stitches: int = 2
+    camera_rate_hz: float = 30.0
+    cell_seed: int = 0
+    calibration_views: int = 12
+    register_poses: int = 16
+
+
+def run_experiment(
+    out_dir: str | Path, config: ExperimentConfig | None = None, progress: ProgressFn | None = None
+) -> dict:
+    """Record, learn, reproduce, and write ``out_dir/sewing.json`` and the figures; returns the summary."""
+    import json
+
+    from visuoteach.experiments.session import calibrate_rig, open_session, register_robots, registration_error
+    from visuoteach.learn.plot import plot_task
+    from visuoteach.sim import CameraConfig, sewing_cell
+
+    cfg = config or ExperimentConfig()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    cam = CameraConfig(rate_hz=cfg.camera_rate_hz)
+
+    def say(msg: str) -> None:
+        if progress is not None:
+            progress(msg)
+
+    say("demonstration cell: calibrating the rig")
+    s = open_session(sewing_cell("demonstration", seed=cfg.cell_seed), cam)
+    try:
+        rig = calibrate_rig(s, out / "calibration_demo", n_views=cfg.calibration_views)
+        recs = record_demonstrations(s, rig, out / "demos", cfg.demos, seed=cfg.sewing.seed, progress=say)
+    finally:
+        s.close()
+    say("learning")
+    model, dropped = learn_demonstrations([r.path for r in recs], out / "task.json")
+    figures = [str(p) for p in plot_task(model, out / "primitives")]
+    say("robot cell: calibrating and registering")
+    s = open_session(sewing_cell("robots", seed=cfg.cell_seed), cam)
+    try:
+        calibrate_rig(s, out / "calibration_robots", n_views=cfg.calibration_views)
+        src = VisionSource(s.camera, s.rig, [s.tools["driver_a"], s.tools["driver_b"]])
+        try:
+            register_robots(s, src, ["A", "B"], n_poses=cfg.register_poses)
+        finally:
+            src.close()
+        reg = {a: registration_error(s, a) for a in ("A", "B")}
+        res = run_stitches(s, model, cfg.sewing, progress=say)
+        const = None
+        if cfg.constant_stitches:
+            say("constant demonstration speed")
+            const = run_stitches(
+                s,
+                model,
+                dataclasses.replace(cfg.sewing, stitches=cfg.constant_stitches, constant_speed=True),
+                progress=say,
+            )
+    finally:
+        s.close()
+    figures += plot_results(res, const, out)
+    summary = summarise(res, const, recs, dropped, reg)
+    summary["figures"] = figures
+    (out / "sewing.json").write_text(json.dumps(summary, indent=1, default=float))
+    return summary
+
+
+def _stitch_json(st: StitchOutcome) -> dict:
+    c = st.check
+    return {
+        "index": st.index,
+        "pair": st.pair,
+        "success": st.success,
+        "reason": st.reason,
+        "detail": st.detail,
+        "failed_primitive": st.failed_primitive,
+        "cycle_time_s": st.cycle_time_s,
+        "primitive_durations_s": list(st.primitive_durations_s),
+        "seeds": st.seeds,
+        "grasp_offset_rad": list(st.grasp_offset_rad),
+        "grasp_source": st.grasp_source,
+        "max_tracking_error_m": st.max_tracking_error_m,
+        "check": None
+        if c is None
+        else {
+            "success": c.success,
+            "reason": c.reason,
+            "detail": c.detail,
+            "entry_offset_m": list(c.entry_offset_m),
+            "exit_offset_m": list(c.exit_offset_m),
+            "min_clearance_m": c.min_clearance_m,
+        },
+    }
+
+
+def summarise(res: SewingResult, const: SewingResult | None, recs, dropped, reg) -> dict:
+    """The machine-readable summary of a run (``sewing.json``)."""
+    cycle = res.mean_cycle_time_s
+    cycle_c = const.mean_cycle_time_s if const is not None else float("nan")
+    return {
+        "schema": "visuoteach.sewing",
+        "version": 1,
+        "stitches": len(res.stitches),
+        "successes": int(sum(s.success for s in res.stitches)),
+        "success_rate": res.success_rate,
+        "failure_reasons": {
+            r: sum(1 for s in res.stitches if s.reason == r)
+            for r in sorted({s.reason for s in res.stitches if s.reason})
+        },
+        "demo_duration_s": res.demo_duration_s,
+        "cycle_time_s": cycle,
+        "cycle_time_constant_s": cycle_c,
+        "cycle_time_ratio_to_demo": cycle / res.demo_duration_s,
+        "cycle_time_ratio_schedule_to_constant": cycle / cycle_c,
+        "primitive_durations_s": _primitive_means(res),
+        "primitive_durations_constant_s": _primitive_means(const) if const is not None else [],
+        "per_stitch": [_stitch_json(s) for s in res.stitches],
+        "per_stitch_constant": [] if const is None else [_stitch_json(s) for s in const.stitches],
+        "demonstrations": [
+            {
+                "path": str(r.path),
+                "seed": r.seed,
+                "duration_s": r.duration_s,
+                "grasp_source": r.grasp_source,
+                "grasp_error_m": r.grasp_error_m,
+                "tracking_error_m": r.tracking_error_m,
+                "lost_fraction": r.lost_fraction,
+            }
+            for r in recs
+        ],
+        "dropped_demonstrations": dropped,
+        "registration_error": {a: {"m": e[0], "rad": e[1]} for a, e in reg.items()},
+        "config": dataclasses.asdict(res.config),
+    }
+
+
+def _primitive_means(res: SewingResult) -> list[float]:
+    """Per primitive, the mean clock duration over the stitches that completed it (s; NaN for none)."""
+    out = []
+    for k in range(5):
+        d = [
+            s.primitive_durations_s[k]
+            for s in res.stitches
+            if len(s.primitive_durations_s) > k and (s.failed_primitive is None or len(s.primitive_durations_s) > k + 1)
+        ]
+        out.append(float(np.mean(d)) if d else float("nan"))
+    return out
+
+
+def plot_results(res: SewingResult, const: SewingResult | None, out_dir: str | Path) -> list[str]:
+    """Success per stitch with its reason, and the cycle times with the schedule and at constant speed
+    (PNG); returns the paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    paths = []
+    fig, ax = plt.subplots(figsize=(7, 0.5 + 0.35 * len(res.stitches)))
+    for st in res.stitches:
+        ax.barh(st.index, 1, color="tab:green" if st.success else "tab:red")
+        label = "success" if st.success else f"{st.reason} ({st.failed_primitive or 'sewing check'})"
+        ax.text(0.02, st.index, f"stitch {st.index + 1}, pair {st.pair}: {label}", va="center", fontsize=8)
+    ax.set_xticks([])
+    ax.set_yticks([])
+    ax.invert_yaxis()
+    ax.set_title(f"Task 2: {sum(s.success for s in res.stitches)} of {len(res.stitches)} stitches succeeded")
+    fig.tight_layout()
+    p = out / "sewing_success.png"
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    paths.append(str(p))
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    groups = [("speed schedule", res)] + ([("constant speed", const)] if const is not None else [])
+    for k, (_, r) in enumerate(groups):
+        times = [s.cycle_time_s for s in r.stitches if s.failed_primitive is None]
+        ax.bar(k, np.mean(times) if times else 0.0, color="tab:blue" if k == 0 else "tab:gray", alpha=0.7)
+        ax.plot(np.full(len(times), k), times, "k.", ms=4)
+        ax.text(k, 0.2, f"n={len(times)}", ha="center", color="w")
+    ax.axhline(res.demo_duration_s, color="tab:orange", ls="--", label="demonstrations (mean)")
+    ax.set_xticks(range(len(groups)), [g[0] for g in groups])
+    ax.set_ylabel("cycle time (s), completed stitches")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    p = out / "sewing_cycle_time.png"
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    paths.append(str(p))
+    return paths

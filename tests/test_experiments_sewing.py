@@ -1,0 +1,115 @@
+"""Task 2 end to end, small: two demonstrations seen by the cameras (10 Hz to keep it short), learnt, and
+single stitches reproduced by the robots, normally and under forced faults."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from visuoteach.control.taskref import task_reference
+from visuoteach.demo.recording import read_recording
+from visuoteach.experiments.session import VisionSource, open_session, register_robots
+from visuoteach.experiments.sewing import (
+    EXECUTOR_REASONS,
+    SewingConfig,
+    flange_roll_range,
+    learn_demonstrations,
+    record_demonstrations,
+    run_stitches,
+    start_posture,
+)
+from visuoteach.geometry import se3
+from visuoteach.learn.task import TaskModel
+from visuoteach.sim import REASONS, CameraConfig, sewing_cell
+
+CAMERA = CameraConfig(rate_hz=10.0)
+
+
+@pytest.fixture(scope="module")
+def learnt(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sewing")
+    s = open_session(sewing_cell("demonstration"), CAMERA)
+    try:
+        recs = record_demonstrations(s, s.camera.true_rig(), out / "demos", 2, seed=0)
+    finally:
+        s.close()
+    model, dropped = learn_demonstrations([r.path for r in recs], out / "task.json", k_values=range(1, 3))
+    return recs, model, dropped, out
+
+
+@pytest.fixture(scope="module")
+def robots():
+    s = open_session(sewing_cell("robots"), CAMERA)
+    s.rig = s.camera.true_rig()
+    src = VisionSource(s.camera, s.rig, [s.tools["driver_a"], s.tools["driver_b"]])
+    register_robots(s, src, ["A", "B"], n_poses=6, settle_s=0.6)
+    src.close()
+    yield s
+    s.close()
+
+
+def test_demonstrations_are_tracked_recorded_and_learnt(learnt):
+    recs, model, dropped, out = learnt
+    assert not dropped
+    for r in recs:
+        d = read_recording(r.path)
+        assert d.object_name == "needle" and d.task_frame == "mandrel"
+        assert d.initial_holder == "driver_a"
+        assert len(d.events) == 4  # B closes, A opens, A closes, B opens
+        assert d.metadata["grasps"][0]["tool"] == "driver_a"
+        # The tracker saw the tools to within a millimetre of the truth (median).
+        assert max(r.tracking_error_m.values()) < 1e-3
+        # The recorded grasp (vision's, or the nominal one when it is not found) is within a millimetre.
+        assert r.grasp_error_m < 1e-3
+    assert len(model.primitives) == 5
+    assert TaskModel.load(out / "task.json").tools == model.tools
+
+
+def test_start_posture_flips_the_wrist_only_when_it_gives_joint_7_room(robots):
+    r = robots.robots["A"]
+    q = robots.cell.arms["A"].q_home
+    same, flipped = start_posture(r, q, (0.0, 0.0))
+    assert not flipped and np.allclose(same, q)
+    # A posture whose joint 7 has 0.5 rad of room upwards, for a roll of 1 rad: the flipped wrist has room.
+    hi7 = r.joint_limits[6, 1]
+    q1 = np.array([0.0, 0.6, 0.0, -1.5, 1.6, 0.8, hi7 - 0.5])
+    q2, flipped = start_posture(r, q1, (0.0, 1.0))
+    assert flipped
+    assert se3.translation_distance(r.forward_kinematics(q2), r.forward_kinematics(q1)) < 1e-9
+    assert se3.rotation_angle(r.forward_kinematics(q2), r.forward_kinematics(q1)) < 1e-9
+    assert q2[6] + 1.0 < hi7
+    # Arm A's own home: its flipped wrist would leave joint 5 a quarter radian from its limit: not taken.
+    _, flipped = start_posture(r, q, (0.0, 1.0))
+    assert not flipped
+
+
+def test_a_stitch_reports_success_or_a_reason(robots, learnt):
+    _, model, _, _ = learnt
+    res = run_stitches(robots, model, SewingConfig(stitches=1, seed=3))
+    (st,) = res.stitches
+    assert st.success == (st.reason is None)
+    if not st.success:
+        assert st.reason in REASONS or st.reason in EXECUTOR_REASONS.values()
+        assert st.detail
+    assert st.seeds == {"stitch": [3, 0]}
+    assert np.isfinite(st.cycle_time_s) and st.cycle_time_s > 0
+
+
+def test_camera_blackout_mid_primitive_fails_the_stitch_as_tracking_lost(robots, learnt):
+    _, model, _, _ = learnt
+    cfg = SewingConfig(stitches=1, fault="blackout", fault_at_s=0.3)
+    (st,) = run_stitches(robots, model, cfg).stitches
+    assert not st.success
+    assert st.reason == "tracking lost"
+    assert st.failed_primitive is not None and st.failed_primitive.startswith("1:")
+
+
+def test_joint_7_started_against_its_limit_fails_the_stitch_as_joint_limit(robots, learnt):
+    _, model, _, _ = learnt
+    ref = task_reference(model, {"driver_a": "A", "driver_b": "B"})
+    lo, hi = flange_roll_range(ref, "A", robots.robots["A"].T_ee_tool, robots.cell.needle.T_tool_needle())
+    assert hi - lo > np.radians(90)  # the insert rolls the driver about its shaft by a large angle
+    (st,) = run_stitches(robots, model, SewingConfig(stitches=1, fault="joint_limit")).stitches
+    assert not st.success
+    assert st.reason == "joint limit"
+    assert "joint 7" in st.detail or "joint" in st.detail
