@@ -14,9 +14,11 @@ from visuoteach.experiments.sewing import (
     SewingConfig,
     flange_roll_range,
     learn_demonstrations,
+    plot_results,
     record_demonstrations,
     run_stitches,
     start_posture,
+    summarise,
 )
 from visuoteach.geometry import se3
 from visuoteach.learn.task import TaskModel
@@ -83,10 +85,13 @@ def test_start_posture_flips_the_wrist_only_when_it_gives_joint_7_room(robots):
     assert not flipped
 
 
-def test_a_stitch_reports_success_or_a_reason(robots, learnt):
-    _, model, _, _ = learnt
-    res = run_stitches(robots, model, SewingConfig(stitches=1, seed=3))
-    (st,) = res.stitches
+@pytest.fixture(scope="module")
+def one_stitch(robots, learnt):
+    return run_stitches(robots, learnt[1], SewingConfig(stitches=1, seed=3))
+
+
+def test_a_stitch_reports_success_or_a_reason(one_stitch):
+    (st,) = one_stitch.stitches
     assert st.success == (st.reason is None)
     if not st.success:
         assert st.reason in REASONS or st.reason in EXECUTOR_REASONS.values()
@@ -113,3 +118,16 @@ def test_joint_7_started_against_its_limit_fails_the_stitch_as_joint_limit(robot
     assert not st.success
     assert st.reason == "joint limit"
     assert "joint 7" in st.detail or "joint" in st.detail
+
+
+def test_summary_and_figures(one_stitch, learnt, tmp_path):
+    import json
+
+    recs = learnt[0]
+    summary = summarise(one_stitch, one_stitch, recs, {}, {"A": (0.001, 0.01)})
+    json.dumps(summary)  # machine-readable as it is
+    assert summary["stitches"] == 1 and summary["successes"] == int(one_stitch.stitches[0].success)
+    assert sum(summary["failure_reasons"].values()) == 1 - summary["successes"]
+    assert len(summary["per_stitch"]) == 1 and len(summary["demonstrations"]) == 2
+    for p in plot_results(one_stitch, one_stitch, tmp_path):
+        assert (tmp_path / p.split("/")[-1]).stat().st_size > 1000

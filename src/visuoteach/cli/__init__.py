@@ -13,6 +13,7 @@ import click
 
 from visuoteach.cli import calibrate, markers  # noqa: F401  (register the commands)
 from visuoteach.cli import doctor as _doctor  # noqa: F401  (registers the command)
+from visuoteach.cli import experiment as _experiment  # noqa: F401  (registers experiment sewing)
 from visuoteach.cli import learn as _learn  # noqa: F401  (registers learn and plot)
 from visuoteach.cli import sim as _sim  # noqa: F401  (registers the command)
 from visuoteach.cli._app import app, console, err_console

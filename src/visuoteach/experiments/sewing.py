@@ -50,14 +50,18 @@ from visuoteach.vision.needle import NeedleNotFoundError, detect_needle_grasp
 __all__ = [
     "EXECUTOR_REASONS",
     "DemoRecord",
+    "ExperimentConfig",
     "SewingConfig",
     "SewingResult",
     "StitchOutcome",
     "flange_roll_range",
     "learn_demonstrations",
+    "plot_results",
     "record_demonstrations",
+    "run_experiment",
     "run_stitches",
     "start_posture",
+    "summarise",
     "usable",
 ]
 

@@ -1,0 +1,59 @@
+"""``visuoteach experiment sewing``: the paper's Task 2 on the simulated cells."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from visuoteach.cli._app import app, console
+
+
+@app.group()
+def experiment() -> None:
+    """The paper's experiments on the simulated cells."""
+
+
+@experiment.command()
+@click.option("--stitches", default=8, show_default=True, help="Stitches reproduced (the paper: 8).")
+@click.option("--demos", default=5, show_default=True, help="Demonstrations recorded and learnt from.")
+@click.option("--constant", default=2, show_default=True, help="Stitches also run at constant demonstration speed.")
+@click.option("--seed", default=0, show_default=True, help="Seeds the demonstrations and the per-stitch draws.")
+@click.option("--camera-rate", default=30.0, show_default=True, help="Camera frame rate (Hz).")
+@click.option("--no-servo", is_flag=True, help="Open loop through the registration (the paper's baseline).")
+@click.option("-o", "--output", type=click.Path(path_type=Path), default=Path("runs/sewing"), show_default=True)
+def sewing(
+    stitches: int, demos: int, constant: int, seed: int, camera_rate: float, no_servo: bool, output: Path
+) -> None:
+    """Task 2: demonstrations seen by the cameras, learnt, and stitches reproduced by the robots."""
+    from visuoteach.experiments.sewing import ExperimentConfig, SewingConfig, run_experiment
+
+    cfg = ExperimentConfig(
+        demos=demos,
+        sewing=SewingConfig(stitches=stitches, seed=seed, servo=not no_servo),
+        constant_stitches=constant,
+        camera_rate_hz=camera_rate,
+    )
+    with Progress(SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(), console=console) as bar:
+        job = bar.add_task("starting", total=None)
+        summary = run_experiment(output, cfg, progress=lambda m: bar.update(job, description=m))
+    table = Table(title="Task 2: bimanual sewing")
+    for col in ("stitch", "pair", "result", "where", "detail"):
+        table.add_column(col)
+    for st in summary["per_stitch"]:
+        table.add_row(
+            str(st["index"] + 1),
+            str(st["pair"]),
+            "success" if st["success"] else str(st["reason"]),
+            st["failed_primitive"] or ("" if st["success"] else "sewing check"),
+            (st["detail"] or "")[:80],
+        )
+    console.print(table)
+    console.print(
+        f"success {summary['successes']}/{summary['stitches']} (paper: 6/8); cycle time "
+        f"{summary['cycle_time_s']:.2f} s with the schedule, {summary['cycle_time_constant_s']:.2f} s at "
+        f"constant speed, demonstrations {summary['demo_duration_s']:.2f} s"
+    )
+    console.print(f"wrote {output / 'sewing.json'} and {len(summary['figures'])} figures")
