@@ -23,9 +23,22 @@ def experiment() -> None:
 @click.option("--seed", default=0, show_default=True, help="Seeds the demonstrations and the per-stitch draws.")
 @click.option("--camera-rate", default=30.0, show_default=True, help="Camera frame rate (Hz).")
 @click.option("--no-servo", is_flag=True, help="Open loop through the registration (the paper's baseline).")
+@click.option(
+    "--model",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Reproduce this task model (skip the demonstrations).",
+)
 @click.option("-o", "--output", type=click.Path(path_type=Path), default=Path("runs/sewing"), show_default=True)
 def sewing(
-    stitches: int, demos: int, constant: int, seed: int, camera_rate: float, no_servo: bool, output: Path
+    stitches: int,
+    demos: int,
+    constant: int,
+    seed: int,
+    camera_rate: float,
+    no_servo: bool,
+    model: Path | None,
+    output: Path,
 ) -> None:
     """Task 2: demonstrations seen by the cameras, learnt, and stitches reproduced by the robots."""
     from visuoteach.experiments.sewing import ExperimentConfig, SewingConfig, run_experiment
@@ -35,6 +48,7 @@ def sewing(
         sewing=SewingConfig(stitches=stitches, seed=seed, servo=not no_servo),
         constant_stitches=constant,
         camera_rate_hz=camera_rate,
+        model_path=model,
     )
     with Progress(SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(), console=console) as bar:
         job = bar.add_task("starting", total=None)

@@ -485,6 +485,7 @@ def run_stitches(
 ) -> SewingResult:
     """Reproduce ``config.stitches`` stitches in a calibrated session with arms A and B registered (see
     the module docstring)."""
+    from visuoteach.control.driver import JointLimitError, UnreachableError
     from visuoteach.control.executor import Executor, SafetyConfig
     from visuoteach.control.reference import TaskReference
     from visuoteach.control.taskref import task_reference
@@ -504,9 +505,9 @@ def run_stitches(
     source = VisionSource(tap, session.rig, [session.tools[t] for t in DEMO_TOOLS])  # type: ignore[arg-type]
     hands = _NeedleHands(cell)
     cell.add_hook(hands)
-    q_home = {a: cell.arms[a].q_home.copy() for a in ("A", "B")}
+    q_home = {a: cell.arms[a].q_home.copy() for a in ("A", "B", "C")}
     robot_c = session.robots["C"]
-    T_c_home = robot_c.state().T_base_ee
+    T_c_home = robot_c.forward_kinematics(q_home["C"])
     reference = task_reference(model, {"driver_a": "A", "driver_b": "B"}, constant_speed=cfg.constant_speed)
     rolls = {}
     for a in ("A", "B"):
@@ -533,7 +534,29 @@ def run_stitches(
             for a in ("A", "B"):
                 _go_home(session, a, q_home[a])
             dT = se3.from_rotvec(rng.normal(0, cfg.mandrel_rad, 3), rng.normal(0, cfg.mandrel_m, 3))
-            present_slot_pair(robot_c, clock, design, pair, T_c_home @ dT)
+            _go_home(session, "C", q_home["C"])
+            try:
+                present_slot_pair(robot_c, clock, design, pair, T_c_home @ dT)
+            except (JointLimitError, UnreachableError) as exc:
+                reason = "joint limit" if isinstance(exc, JointLimitError) else "unreachable"
+                outcomes.append(
+                    StitchOutcome(
+                        i,
+                        pair,
+                        False,
+                        reason,
+                        str(exc),
+                        "presenting the slot pair (arm C)",
+                        float("nan"),
+                        (),
+                        {"stitch": [cfg.seed, i]},
+                        (float("nan"), float("nan")),
+                        "",
+                        None,
+                        {},
+                    )
+                )
+                continue
             slip, tilt = rng.normal(0, cfg.grasp_slip_rad), rng.normal(0, cfg.grasp_tilt_rad)
             T_grasp = se3.from_rotvec([0.0, tilt, 0.0]) @ needle.T_tool_needle(needle.grasp_angle_rad + slip)
             cell.set_jaw("driver_a", True)
@@ -721,6 +744,8 @@ class ExperimentConfig:
         Seeds the cells' kinematic errors.
     calibration_views : int
     register_poses : int
+    model_path : Path or None
+        Reproduce this task model instead of recording and learning one.
     """
 
     demos: int = 5
@@ -730,6 +755,7 @@ class ExperimentConfig:
     cell_seed: int = 0
     calibration_views: int = 12
     register_poses: int = 16
+    model_path: Path | None = None
 
 
 def run_experiment(
@@ -751,15 +777,19 @@ def run_experiment(
         if progress is not None:
             progress(msg)
 
-    say("demonstration cell: calibrating the rig")
-    s = open_session(sewing_cell("demonstration", seed=cfg.cell_seed), cam)
-    try:
-        rig = calibrate_rig(s, out / "calibration_demo", n_views=cfg.calibration_views)
-        recs = record_demonstrations(s, rig, out / "demos", cfg.demos, seed=cfg.sewing.seed, progress=say)
-    finally:
-        s.close()
-    say("learning")
-    model, dropped = learn_demonstrations([r.path for r in recs], out / "task.json")
+    recs, dropped = [], {}
+    if cfg.model_path is not None:
+        model = TaskModel.load(cfg.model_path)
+    else:
+        say("demonstration cell: calibrating the rig")
+        s = open_session(sewing_cell("demonstration", seed=cfg.cell_seed), cam)
+        try:
+            rig = calibrate_rig(s, out / "calibration_demo", n_views=cfg.calibration_views)
+            recs = record_demonstrations(s, rig, out / "demos", cfg.demos, seed=cfg.sewing.seed, progress=say)
+        finally:
+            s.close()
+        say("learning")
+        model, dropped = learn_demonstrations([r.path for r in recs], out / "task.json")
     figures = [str(p) for p in plot_task(model, out / "primitives")]
     say("robot cell: calibrating and registering")
     s = open_session(sewing_cell("robots", seed=cfg.cell_seed), cam)
