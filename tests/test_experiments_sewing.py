@@ -117,7 +117,8 @@ def test_joint_7_started_against_its_limit_fails_the_stitch_as_joint_limit(robot
     (st,) = run_stitches(robots, model, SewingConfig(stitches=1, fault="joint_limit")).stitches
     assert not st.success
     assert st.reason == "joint limit"
-    assert "joint 7" in st.detail or "joint" in st.detail
+    assert "robot A: joint 7" in st.detail
+    assert st.failed_primitive is not None and st.failed_primitive.startswith("1:")
 
 
 def test_summary_and_figures(one_stitch, learnt, tmp_path):
