@@ -54,3 +54,9 @@ def test_replay_is_valid(demo_run):
     exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
     proc = subprocess.run([exe, "rrd", "verify", str(demo_run / "replay.rrd")], capture_output=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
+
+
+def test_experiment_trajectory_rejects_bad_speeds(capsys):
+    assert main(["experiment", "trajectory", "--speeds", "a,b"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err == "visuoteach: error: --speeds: expected comma-separated numbers, got 'a,b'"

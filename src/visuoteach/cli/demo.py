@@ -23,24 +23,9 @@ def _render_summary(summary) -> Table:
     return table
 
 
-@app.command()
-@click.option("--quick", is_flag=True, help="Fewer, shorter steps (about 2 minutes).")
-@click.option(
-    "-o",
-    "--out",
-    "out_root",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=Path("runs"),
-    show_default=True,
-    help="Folder for the run's <timestamp>/ folder.",
-)
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the cell, cameras and person.")
-def demo(quick: bool, out_root: Path, seed: int) -> None:
-    """Calibrate, register, and reproduce a demonstrated trajectory in the simulated cell; write a report."""
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    from visuoteach.experiments.demo import STAGES, DemoConfig, run_demo
+def _run(config, out_root: Path) -> None:
+    from visuoteach.experiments.demo import STAGES, run_demo
 
-    config = DemoConfig.quick(seed) if quick else DemoConfig(seed=seed)
     columns = [
         SpinnerColumn(),
         TextColumn("{task.description}"),
@@ -63,3 +48,23 @@ def demo(quick: bool, out_root: Path, seed: int) -> None:
         progress.update(task, completed=len(STAGES), description="done", step="")
     console.print(_render_summary(result.summary))
     console.print(f"run folder: {result.run_dir}  (report.html, summary.json, replay.rrd, recordings/)")
+
+
+@app.command()
+@click.option("--quick", is_flag=True, help="Fewer, shorter steps (about 2 minutes).")
+@click.option(
+    "-o",
+    "--out",
+    "out_root",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("runs"),
+    show_default=True,
+    help="Folder for the run's <timestamp>/ folder.",
+)
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the cell, cameras and person.")
+def demo(quick: bool, out_root: Path, seed: int) -> None:
+    """Calibrate, register, and reproduce a demonstrated trajectory in the simulated cell; write a report."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from visuoteach.experiments.demo import DemoConfig
+
+    _run(DemoConfig.quick(seed) if quick else DemoConfig(seed=seed), out_root)

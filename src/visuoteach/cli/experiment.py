@@ -71,3 +71,25 @@ def sewing(
         f"constant speed, demonstrations {summary['demo_duration_s']:.2f} s"
     )
     console.print(f"wrote {output / 'sewing.json'} and {len(summary['figures'])} figures")
+
+
+@experiment.command()
+@click.option("--trials", default=5, show_default=True, help="Trials with and as many without servoing.")
+@click.option("--speeds", default="0.5,1,2,3", show_default=True, help="Sampling-rate ratios of the speed sweep.")
+@click.option("--seed", default=0, show_default=True, help="Seeds the cell, cameras and demonstration.")
+@click.option("-o", "--output", type=click.Path(path_type=Path), default=Path("runs"), show_default=True)
+def trajectory(trials: int, speeds: str, seed: int, output: Path) -> None:
+    """Task 1: a demonstrated trajectory reproduced with and without visual servoing, and the speed sweep."""
+    import os
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from visuoteach.cli.demo import _run
+    from visuoteach.errors import InvalidInputError
+    from visuoteach.experiments.demo import DemoConfig
+    from visuoteach.experiments.trajectory import TrajectoryConfig
+
+    try:
+        ratios = tuple(float(x) for x in speeds.split(","))
+    except ValueError:
+        raise InvalidInputError(f"--speeds: expected comma-separated numbers, got {speeds!r}") from None
+    _run(DemoConfig(seed=seed, trajectory=TrajectoryConfig(trials=trials, speeds=ratios, demo_seed=seed)), output)
