@@ -1,4 +1,4 @@
-"""Task 2 end to end, small: two demonstrations seen by the cameras (10 Hz to keep it short), learnt, and
+"""Task 2 end to end, small: three demonstrations seen by the cameras (10 Hz to keep it short), learnt, and
 single stitches reproduced by the robots, normally and under forced faults."""
 
 from __future__ import annotations
@@ -32,7 +32,9 @@ def learnt(tmp_path_factory):
     out = tmp_path_factory.mktemp("sewing")
     s = open_session(sewing_cell("demonstration"), CAMERA)
     try:
-        recs = record_demonstrations(s, s.camera.true_rig(), out / "demos", 2, seed=0)
+        # Three demonstrations: in seed 0's the two drivers line up along the view while A re-grasps and
+        # vision loses A for that whole (short) primitive; the pipeline must drop it and say why.
+        recs = record_demonstrations(s, s.camera.true_rig(), out / "demos", 3, seed=0)
     finally:
         s.close()
     model, dropped = learn_demonstrations([r.path for r in recs], out / "task.json", k_values=range(1, 3))
@@ -52,7 +54,9 @@ def robots():
 
 def test_demonstrations_are_tracked_recorded_and_learnt(learnt):
     recs, model, dropped, out = learnt
-    assert not dropped
+    assert len(dropped) <= 1
+    for path, why in dropped.items():
+        assert "tracked in 0 frames of primitive" in why, (path, why)
     for r in recs:
         d = read_recording(r.path)
         assert d.object_name == "needle" and d.task_frame == "mandrel"
@@ -129,6 +133,6 @@ def test_summary_and_figures(one_stitch, learnt, tmp_path):
     json.dumps(summary)  # machine-readable as it is
     assert summary["stitches"] == 1 and summary["successes"] == int(one_stitch.stitches[0].success)
     assert sum(summary["failure_reasons"].values()) == 1 - summary["successes"]
-    assert len(summary["per_stitch"]) == 1 and len(summary["demonstrations"]) == 2
+    assert len(summary["per_stitch"]) == 1 and len(summary["demonstrations"]) == len(recs) == 3
     for p in plot_results(one_stitch, one_stitch, tmp_path):
         assert (tmp_path / p.split("/")[-1]).stat().st_size > 1000
