@@ -244,16 +244,14 @@ def run_trajectory_trials(
             res = ex.run(TaskReference((prim,)), frames={"mandrel": frame_mandrel})
         finally:
             logging[0] = False
-        trace = res.traces[cfg.arm]
+        trace, out = res.traces[cfg.arm], res.outcomes[0]
         n = min(len(truth), len(trace.t))
-        out = res.outcomes[0]
-        if n < 2:
-            failed = TrialResult(servo, registration, speed, nan, nan, nan, 0.0, False, out.reason, out.detail)
-            return failed, np.empty((0, 4, 4))
-        win = _tracking_window(trace.T_cam_target[:n])
-        step = max(1, round(cfg.sample_period_s / 1e-3))
-        T_exec = se3.inv(T_world_cam) @ np.stack(truth[:n])[win][::step]
-        dur = (win.stop - win.start) * 1e-3
+        T_exec, dur = np.empty((0, 4, 4)), 0.0
+        if n >= 2:
+            win = _tracking_window(trace.T_cam_target[:n])
+            step = max(1, round(cfg.sample_period_s / 1e-3))
+            T_exec = se3.inv(T_world_cam) @ np.stack(truth[:n])[win][::step]
+            dur = (win.stop - win.start) * 1e-3
         if len(T_exec) < 2:  # aborted before the reference moved: nothing to compare
             return TrialResult(servo, registration, speed, nan, nan, nan, dur, False, out.reason, out.detail), T_exec
         et, er, emax = dtw_errors(T_cam_reference, T_exec)
