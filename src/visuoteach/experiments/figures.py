@@ -19,10 +19,19 @@ import numpy as np
 
 from visuoteach.experiments.trajectory import TrajectoryResult
 
-__all__ = ["PAPER", "plot_paths", "plot_speed_sweep", "plot_trajectory_errors"]
+__all__ = ["PAPER", "plot_paths", "plot_speed_sweep", "plot_trajectory_errors", "save_figure"]
 
 # The paper's Task 1 (Table II): mean translation error with visual servoing 0.80-1.11 mm, without 5.23 mm.
 PAPER = {"servo_mm": (0.80, 1.11), "open_loop_mm": 5.23}
+
+
+def save_figure(fig: plt.Figure, path: str | Path, dpi: int = 110) -> Path:
+    """Lay out, write as PNG and close a figure; returns the path."""
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
 
 
 def _groups(result: TrajectoryResult) -> list[tuple[str, list]]:
@@ -58,11 +67,7 @@ def plot_trajectory_errors(result: TrajectoryResult, path: str | Path) -> Path:
     axes[0].legend(fontsize=8)
     axes[0].set_title("Task 1: translation error per trial (DTW)")
     axes[1].set_title("rotation error per trial (DTW)")
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_speed_sweep(result: TrajectoryResult, path: str | Path) -> Path:
@@ -81,11 +86,7 @@ def plot_speed_sweep(result: TrajectoryResult, path: str | Path) -> Path:
     ax.set_title(f"Speed sweep (demonstration: {result.reference_duration_s:.2f} s)")
     ax.grid(alpha=0.3)
     ax.legend()
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_paths(result: TrajectoryResult, path: str | Path) -> Path:
@@ -103,8 +104,4 @@ def plot_paths(result: TrajectoryResult, path: str | Path) -> Path:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     ax.set_title("Task 1: tool paths (ground truth)")
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)

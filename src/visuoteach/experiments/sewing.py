@@ -910,6 +910,8 @@ def plot_results(res: SewingResult, const: SewingResult | None, out_dir: str | P
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from visuoteach.experiments.figures import save_figure
+
     out = Path(out_dir)
     paths = []
     fig, ax = plt.subplots(figsize=(7, 0.5 + 0.35 * len(res.stitches)))
@@ -921,11 +923,7 @@ def plot_results(res: SewingResult, const: SewingResult | None, out_dir: str | P
     ax.set_yticks([])
     ax.invert_yaxis()
     ax.set_title(f"Task 2: {sum(s.success for s in res.stitches)} of {len(res.stitches)} stitches succeeded")
-    fig.tight_layout()
-    p = out / "sewing_success.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    paths.append(str(p))
+    paths.append(str(save_figure(fig, out / "sewing_success.png")))
     fig, ax = plt.subplots(figsize=(6, 3.5))
     groups = [("speed schedule", res)] + ([("constant speed", const)] if const is not None else [])
     for k, (_, r) in enumerate(groups):
@@ -937,9 +935,5 @@ def plot_results(res: SewingResult, const: SewingResult | None, out_dir: str | P
     ax.set_xticks(range(len(groups)), [g[0] for g in groups])
     ax.set_ylabel("cycle time (s), completed stitches")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    p = out / "sewing_cycle_time.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    paths.append(str(p))
+    paths.append(str(save_figure(fig, out / "sewing_cycle_time.png")))
     return paths
