@@ -66,6 +66,7 @@ __all__ = [
 ]
 
 ProgressFn = Callable[[str], None]
+StitchHook = Callable[["StitchOutcome", list, list], None]
 DEMO_TOOLS = ("driver_a", "driver_b", "mandrel")
 
 
@@ -482,9 +483,25 @@ def run_stitches(
     model: TaskModel,
     config: SewingConfig | None = None,
     progress: ProgressFn | None = None,
+    on_stitch: StitchHook | None = None,
 ) -> SewingResult:
     """Reproduce ``config.stitches`` stitches in a calibrated session with arms A and B registered (see
-    the module docstring)."""
+    the module docstring).
+
+    Parameters
+    ----------
+    session : Session
+    model : TaskModel
+    config : SewingConfig, optional
+    progress : callable, optional
+        Called with a line of text as each stitch starts.
+    on_stitch : callable, optional
+        Called after each stitch as ``on_stitch(outcome, results, truth)``: the :class:`StitchOutcome`,
+        the executor's :class:`~visuoteach.control.executor.ExecutionResult` of each primitive run (in
+        order; empty when the stitch failed before the executor started), and the ground truth logged
+        every tick as ``(t, T_world_needle, T_world_mandrel, T_world_driver_a, T_world_driver_b)`` tuples.
+        For recording the executed trajectories (``visuoteach reproduce``).
+    """
     from visuoteach.control.driver import JointLimitError, UnreachableError
     from visuoteach.control.executor import Executor, SafetyConfig
     from visuoteach.control.reference import TaskReference
@@ -539,23 +556,24 @@ def run_stitches(
                 present_slot_pair(robot_c, clock, design, pair, T_c_home @ dT)
             except (JointLimitError, UnreachableError) as exc:
                 reason = "joint limit" if isinstance(exc, JointLimitError) else "unreachable"
-                outcomes.append(
-                    StitchOutcome(
-                        i,
-                        pair,
-                        False,
-                        reason,
-                        str(exc),
-                        "presenting the slot pair (arm C)",
-                        float("nan"),
-                        (),
-                        {"stitch": [cfg.seed, i]},
-                        (float("nan"), float("nan")),
-                        "",
-                        None,
-                        {},
-                    )
+                failed = StitchOutcome(
+                    i,
+                    pair,
+                    False,
+                    reason,
+                    str(exc),
+                    "presenting the slot pair (arm C)",
+                    float("nan"),
+                    (),
+                    {"stitch": [cfg.seed, i]},
+                    (float("nan"), float("nan")),
+                    "",
+                    None,
+                    {},
                 )
+                outcomes.append(failed)
+                if on_stitch is not None:
+                    on_stitch(failed, [], [])
                 continue
             slip, tilt = rng.normal(0, cfg.grasp_slip_rad), rng.normal(0, cfg.grasp_tilt_rad)
             T_grasp = se3.from_rotvec([0.0, tilt, 0.0]) @ needle.T_tool_needle(needle.grasp_angle_rad + slip)
@@ -589,12 +607,13 @@ def run_stitches(
             grasps = {"A": grasp_a}
             hands.log.clear()
             hands.logging = True
-            prim_out = []
+            prim_out, results = [], []
             jaws: tuple = ()
             for prim in reference.primitives:
                 res = ex.run(TaskReference((prim,)), frames={"mandrel": frame_slot}, grasps=grasps)
                 out, jaws = res.outcomes[0], res.jaw_events
                 prim_out.append(out)
+                results.append(res)
                 if not out.ok:
                     break
                 grasps = _handover_grasps(prim, source, grasps)
@@ -604,6 +623,8 @@ def run_stitches(
             outcomes.append(
                 _judge(i, pair, prim_out, hands.log, jaw_events, design, needle, cfg, (slip, tilt), grasp_source)
             )
+            if on_stitch is not None:
+                on_stitch(outcomes[-1], results, list(hands.log))
     finally:
         source.close()
         hands.enabled = False
