@@ -104,15 +104,18 @@ def test_motion_is_smooth_and_continuous(demo):
 
 
 def test_drivers_shafts_stay_off_the_mandrel(demo):
-    # The shaft runs back from the jaws along -z of the tool frame; the tilted needle plane lifts it.
+    # The shaft runs back from the jaws along -z of the tool frame, across the mandrel's top (axial pairs).
     behind = np.linspace(0.0, 0.15, 151)
     for tool, T in demo.tool_poses.items():
         T_m = se3.inv(demo.T_world_mandrel) @ T
         axis = T_m[:, None, :3, 3] - behind[None, :, None] * T_m[:, None, :3, 2]
         gap = np.hypot(axis[..., 0], axis[..., 1]) - DESIGN.outer_radius_m
         gap = np.where(np.abs(axis[..., 2]) < DESIGN.length_m / 2, gap, np.inf)
-        assert gap[:, behind < 0.005].min() > 0.5e-3, tool  # jaws: clear of the surface
-        assert gap[:, behind >= 0.005].min() > 2e-3, tool
+        # The jaws (the first 11 mm, thin) hold the wire 0.8 mm above the surface at the handover (grasp 0.2
+        # rad from the ends), less the person's grasp variation; the shaft beyond (radius 2.5 mm in the sim)
+        # crosses over the mandrel's top, which falls away beneath it.
+        assert gap[:, behind < 0.011].min() > 0.25e-3, tool
+        assert gap[:, behind >= 0.011].min() > 3.5e-3, tool
         assert gap[:, behind >= 0.02].min() > 6e-3, tool
 
 

@@ -56,12 +56,14 @@ __all__ = [
     "StitchOutcome",
     "flange_roll_range",
     "learn_demonstrations",
+    "nominal_grasp",
     "plot_results",
     "record_demonstrations",
     "run_experiment",
     "run_stitches",
     "start_posture",
     "summarise",
+    "task_start_q",
     "usable",
 ]
 
@@ -301,7 +303,8 @@ class SewingConfig:
     stitches : int
         Stitches reproduced (the paper: 8).
     seed : int
-        Per stitch ``i`` the seeds ``[seed, i]`` draw its grasp offset and mandrel pose.
+        Per stitch ``i`` the seeds ``[seed, i]`` draw its grasp offset and mandrel pose, and the sensor noise
+        of the frames the cameras take during it (:meth:`~visuoteach.sim.camera.SimCamera.reseed`).
     grasp_slip_rad, grasp_tilt_rad : float
         1-sigma of the needle's grasp offset in A's jaws: along its arc and about the jaws' axis.
     mandrel_m, mandrel_rad : float
@@ -529,8 +532,9 @@ def run_stitches(
     rolls = {}
     for a in ("A", "B"):
         r = session.robots[a]
-        rolls[a] = flange_roll_range(reference, a, r.T_ee_tool, needle.T_tool_needle())
-        q_home[a], _ = start_posture(r, q_home[a], rolls[a])
+        grasp = nominal_grasp(needle, a)
+        rolls[a] = flange_roll_range(reference, a, r.T_ee_tool, grasp)
+        q_home[a] = task_start_q(r, reference, grasp, q_home[a], rolls[a])
     if cfg.fault == "joint_limit":
         # Joint 7 started where the insert's roll drives it through its limit.
         lo7, hi7 = session.robots["A"].joint_limits[6]
@@ -544,6 +548,8 @@ def run_stitches(
             if progress is not None:
                 progress(f"stitch {i + 1}/{cfg.stitches} (pair {pair})")
             rng = np.random.default_rng([cfg.seed, i])
+            if hasattr(session.camera, "reseed"):
+                session.camera.reseed(cfg.seed, i)  # this stitch's camera noise
             # The set-up of the stitch: drivers at their start postures, the pair presented, a needle
             # loaded in A's jaws with a grasp that differs from the nominal one.
             cell.release_needle()
@@ -648,6 +654,46 @@ def _handover_grasps(prim, source: VisionSource, grasps: dict) -> dict:
     return {old: T_old, new: se3.inv(pn.T_cam_tool) @ po.T_cam_tool @ T_old}
 
 
+def nominal_grasp(needle, robot: str) -> NDArray[np.float64]:
+    """The design grasp ``T_tool_needle`` of a robot's driver: A near the tail, B near the tip from the
+    other side of the needle's plane (as the simulated person holds them)."""
+    if robot == "A":
+        return needle.T_tool_needle()
+    return needle.T_tool_needle(np.pi - needle.grasp_angle_rad, flipped=True)
+
+
+def task_start_q(
+    robot, reference, grasp: NDArray[np.float64], q_seed: NDArray[np.float64], roll_range: tuple[float, float]
+) -> NDArray[np.float64]:
+    """The start posture of a robot for a task: joint positions that put its tool at its first reference
+    pose, through the nominal layout (arm C presents every slot pair where pair 0 sits at
+    :data:`~visuoteach.sim.layout.T_WORLD_MANDREL`), with the most room for joint 7 to turn over
+    ``roll_range`` (:func:`flange_roll_range`); solved from ``q_seed`` with joint 7 seeded a turn either
+    way, and each solution's wrist flip (:func:`start_posture`). ``start_posture(q_seed)`` when no pose
+    is reachable inside the limits. Starting there, the executor's first approach is short and turns the
+    flange little, so joint 7's room is what the task itself needs."""
+    from visuoteach.control.driver import JointLimitError, UnreachableError
+
+    q_seed = np.asarray(q_seed, dtype=float)
+    track = next(
+        (tr for prim in reference.primitives for tr in prim.tracks if tr.robot == robot.name and not tr.static),
+        None,
+    )
+    candidates = []
+    if track is not None:
+        T = track.T_frame_target[0] if track.target == "tool" else track.T_frame_target[0] @ se3.inv(grasp)
+        T_base_ee = se3.inv(robot.nominal_T_world_base()) @ T_WORLD_MANDREL @ T @ se3.inv(robot.T_ee_tool)
+        for dq7 in (0.0, -1.5, 1.5, -3.0, 3.0):
+            try:
+                q = robot.inverse_kinematics(T_base_ee, q_seed + np.eye(7)[6] * dq7)
+            except (JointLimitError, UnreachableError):
+                continue
+            candidates += [q, *_wrist_flips(robot, q)]
+    if not candidates:
+        return start_posture(robot, q_seed, roll_range)[0]
+    return max(candidates, key=lambda q: _joint7_room(robot, q, roll_range))
+
+
 def flange_roll_range(
     reference, robot: str, T_ee_tool: NDArray[np.float64], grasp: NDArray[np.float64]
 ) -> tuple[float, float]:
@@ -683,28 +729,36 @@ def start_posture(
     rolls the driver about its shaft by a large angle; from the home posture arm A's joint 7 can run
     into its limit.)
     """
-    lim = robot.joint_limits
-    candidates = [np.asarray(q_home, dtype=float).copy()]
-    for sign in (-1.0, 1.0):
-        q = candidates[0].copy()
-        q[4] += sign * np.pi
-        q[5] = -q[5]
-        q[6] += sign * np.pi
-        if np.all(q >= lim[:, 0] + margin_rad) and np.all(q <= lim[:, 1] - margin_rad):
-            T, T0 = robot.forward_kinematics(q), robot.forward_kinematics(candidates[0])
-            if se3.translation_distance(T, T0) < 1e-6 and se3.rotation_angle(T, T0) < 1e-6:
-                candidates.append(q)
-    lo, hi = roll_range
-
-    def room(q):
-        # Joint 7's room beyond the roll; a flip that leaves joint 5 near its limit is no better.
-        wrist = min(q[4] - lim[4, 0], lim[4, 1] - q[4]) - 0.5
-        return min(q[6] + lo - lim[6, 0], lim[6, 1] - (q[6] + hi), wrist)
-
-    best = max(range(len(candidates)), key=lambda k: room(candidates[k]))
-    if best > 0 and room(candidates[best]) <= 0:
+    candidates = [np.asarray(q_home, dtype=float).copy(), *_wrist_flips(robot, q_home, margin_rad)]
+    best = max(range(len(candidates)), key=lambda k: _joint7_room(robot, candidates[k], roll_range))
+    if best > 0 and _joint7_room(robot, candidates[best], roll_range) <= 0:
         best = 0  # neither fits: keep the home posture (and let the executor's check say where it fails)
     return candidates[best], best > 0
+
+
+def _wrist_flips(robot, q: NDArray[np.float64], margin_rad: float = 0.1) -> list[NDArray[np.float64]]:
+    """The same flange pose with the spherical wrist flipped (``q5 -/+ pi``, ``q6 -> -q6``, ``q7 -/+ pi``),
+    those inside the joint limits by ``margin_rad``."""
+    lim = robot.joint_limits
+    q = np.asarray(q, dtype=float)
+    out = []
+    for sign in (-1.0, 1.0):
+        f = q.copy()
+        f[4] += sign * np.pi
+        f[5] = -f[5]
+        f[6] += sign * np.pi
+        if np.all(f >= lim[:, 0] + margin_rad) and np.all(f <= lim[:, 1] - margin_rad):
+            T, T0 = robot.forward_kinematics(f), robot.forward_kinematics(q)
+            if se3.translation_distance(T, T0) < 1e-6 and se3.rotation_angle(T, T0) < 1e-6:
+                out.append(f)
+    return out
+
+
+def _joint7_room(robot, q: NDArray[np.float64], roll_range: tuple[float, float]) -> float:
+    """Joint 7's room beyond a roll range from ``q`` (rad); a posture with joint 5 near its limit is no better."""
+    lim, (lo, hi) = robot.joint_limits, roll_range
+    wrist = min(q[4] - lim[4, 0], lim[4, 1] - q[4]) - 0.5
+    return float(min(q[6] + lo - lim[6, 0], lim[6, 1] - (q[6] + hi), wrist))
 
 
 def _judge(i, pair, prim_out, log, jaw_events, design, needle, cfg, offset, grasp_source) -> StitchOutcome:

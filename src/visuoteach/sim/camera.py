@@ -169,9 +169,15 @@ class SimCamera:
         self._acc_t: list[float] = []
         self._pending: deque[_Pending] = deque()
         self._index = 0
+        self._noise_key: tuple[int, ...] = (self.config.seed,)
         self._streaming = False
         if streaming:
             self.start()
+
+    def reseed(self, *key: int) -> None:
+        """Draw the sensor noise of the frames from now on from ``key`` (with each frame's index), so a
+        run of frames (one stitch of an experiment) has its own recorded noise seed."""
+        self._noise_key = tuple(int(k) for k in key) or (self.config.seed,)
 
     # -- FrameSource ------------------------------------------------------------------------------------
     @property
@@ -305,7 +311,7 @@ class SimCamera:
             rgb = cv2.remap(rgb, self._maps[0], self._maps[1], cv2.INTER_LINEAR)
         img = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY if self.config.grey else cv2.COLOR_RGB2BGR)
         if self.config.noise_std > 0:
-            rng = np.random.default_rng([self.config.seed, index, which])
+            rng = np.random.default_rng([*self._noise_key, index, which])
             bank, dy, dx = rng.integers(0, len(self._noise)), *rng.integers(0, self._pad, 2)
             h, w = img.shape[:2]
             noise = self._noise[bank][dy : dy + h, dx : dx + w]

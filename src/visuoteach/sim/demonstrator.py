@@ -46,6 +46,12 @@ The person
 - Between stitches the needle and the free hand go around the mandrel's axis (the pairs may sit anywhere
   on it, the mandrel turned or not), never through it.
 - Timing: every segment's duration is scaled by a log-normal factor (``timing_sigma``).
+- Wrists: a driver turns about its shaft with the needle while it drives it (A inserting, B pulling: about
+  half a turn each) and unrolls the way it came while free (A backing off to re-grasp, B retreating), so a
+  cycle leaves both drivers' roll where it started and a robot's last joint can follow.
+- Sides: A's shaft lies along the needle's axis, B's against it (B holds the needle from the other side of
+  its plane, :meth:`~visuoteach.vision.sewing.NeedleSpec.T_tool_needle` ``flipped``): with the packaged
+  axial slot pairs the two drivers reach the stitch from either side of the mandrel and never cross.
 - Grasps: A holds the needle at an arc angle and tilt about the wire that differ per cycle
   (``grasp_angle_sigma_rad``, ``grasp_tilt_sigma_rad``); the grasp actually recorded is the relative pose
   at the instant the jaw closes, including the hand's error there (``grasp_error_m``).
@@ -357,17 +363,21 @@ class _Track:
     def hold(self, t0: float, t1: float, T: NDArray[np.float64]) -> None:
         self.T[self.idx(t0, t1)] = T
 
-    def move(self, t0, t1, T0, T1, dev=None, shape: str = "mid") -> None:
+    def move(self, t0, t1, T0, T1, dev=None, shape: str = "mid", spin=None) -> None:
+        """A minimum-jerk move; ``spin = (axis_world, angle_rad)`` makes the turn go that way about that
+        axis (by the given angle plus the shortest rest), as a wrist unrolling after a drive does, where
+        the shortest turn would be ambiguous or wind it further."""
         i = self.idx(t0, t1)
         tau = (self.times[i] - t0) / (t1 - t0)
-        T = se3.interpolate(T0, T1, _minjerk(tau))
+        s = _minjerk(tau)
+        T = _spun_interpolate(T0, T1, s, spin)
         if dev is None:
             self.T[i] = T
             return
         b = _bump(tau, shape)[:, None]
         self.T[i] = _perturb(T, b * dev[0], b * dev[1])
 
-    def around(self, t0, t1, M_track, M0, M1, T0, T1, turn_rad: float, dev, shape: str = "mid") -> None:
+    def around(self, t0, t1, M_track, M0, M1, T0, T1, turn_rad: float, dev, shape: str = "mid", spin=None) -> None:
         """A move between poses given in the world that winds ``turn_rad`` about the mandrel's axis.
 
         ``T0`` is taken relative to the mandrel pose ``M0`` and ``T1`` to ``M1``; the relative pose is
@@ -381,7 +391,9 @@ class _Track:
         s = _minjerk(tau)
         X0 = se3.inv(M0) @ T0
         X1 = se3.from_rotvec([0.0, 0.0, -turn_rad]) @ se3.inv(M1) @ T1
-        X = se3.interpolate(X0, X1, s)
+        if spin is not None:
+            spin = (M0[:3, :3].T @ np.asarray(spin[0], dtype=float), spin[1])
+        X = _spun_interpolate(X0, X1, s, spin)
         X = se3.from_rotvec(np.outer(s * turn_rad, [0.0, 0.0, 1.0])) @ X
         T = M_track[i] @ X
         b = _bump(tau, shape)[:, None]
@@ -394,6 +406,22 @@ class _Track:
         T = T_world_stitch @ geo.T_stitch_needle(phi0 + (phi1 - phi0) * _minjerk(tau))
         b = _bump(tau)[:, None]
         self.T[i] = _perturb(T, b * dev[0], b * dev[1])
+
+
+def _spun_interpolate(T0, T1, s, spin=None):
+    """``se3.interpolate(T0, T1, s)``, or with ``spin = (axis, angle)`` the rotation turning ``s * angle``
+    about ``axis`` (frame of the poses) on top of the shortest turn to ``Rot(axis, -angle) T1``."""
+    if spin is None:
+        return se3.interpolate(T0, T1, s)
+    axis = np.asarray(spin[0], dtype=float)
+    axis = axis / np.linalg.norm(axis)
+    angle = float(spin[1])
+    T1b = T1.copy()
+    T1b[:3, :3] = Rotation.from_rotvec(-angle * axis).as_matrix() @ T1[:3, :3]
+    T = se3.interpolate(T0, T1b, s)
+    R_spin = Rotation.from_rotvec(np.outer(np.atleast_1d(s) * angle, axis)).as_matrix()
+    T[..., :3, :3] = R_spin.reshape((*np.shape(T)[:-2], 3, 3)) @ T[..., :3, :3]
+    return T
 
 
 def _band_noise(rng, n, rate_hz, band_hz, channels):
@@ -517,7 +545,8 @@ def demonstrate(
         return se3.make(None, R_ws[i] @ np.asarray(offset_m))  # a world translation along stitch axes
 
     N_phi0 = geo.T_stitch_needle(geo.phi_start)
-    G_nom_b = needle.T_tool_needle(np.pi - needle.grasp_angle_rad)
+    # B takes the needle near its tip from the other side of its plane (its shaft opposite A's).
+    G_nom_b = needle.T_tool_needle(np.pi - needle.grasp_angle_rad, flipped=True)
 
     needle_nom = _Track(times)
     mandrel = _Track(times)
@@ -592,6 +621,7 @@ def demonstrate(
         )
         t_carry = e + du["carry"]
         needle_nom.move(e, t_carry, N_pulled, N_hand, person.vec_above(cfg.via_m, cfg.via_rad, up), "late")
+        rot_lift = float(Rotation.from_matrix(N_pulled[:3, :3].T @ N_hand[:3, :3]).as_rotvec()[2])
         needle_nom.hold(t_carry, g, N_hand)
         G_a_next = person.grasp(needle)
         A_grasp = N_hand @ se3.inv(G_a_next)
@@ -641,7 +671,11 @@ def demonstrate(
         A_back = in_stitch(i, [0.0, 0.0, 0.010]) @ A_rel @ se3.make(None, [0, 0, -cfg.pregrasp_back_m])
         t_wd = d_ + du["withdraw"]
         free[DRIVER_A].move(d_, t_wd, A_rel, A_back, person.vec(0.2 * cfg.via_m, 0.2 * cfg.via_rad))
-        free[DRIVER_A].move(t_wd, t_carry, A_back, A_pre, person.vec_above(cfg.via_m, cfg.via_rad, up), "early")
+        # A unrolls what the insert turned it by (about the needle's axis), not on round the same way.
+        unroll_a = (N_rel[:3, 2], -(geo.phi_release - geo.phi_start))
+        free[DRIVER_A].move(
+            t_wd, t_carry, A_back, A_pre, person.vec_above(cfg.via_m, cfg.via_rad, up), "early", spin=unroll_a
+        )
         t_af = t_carry + 0.15 * du["a_final"]
         free[DRIVER_A].hold(t_carry, t_af, A_pre)
         free[DRIVER_A].move(t_af, f, A_pre, A_grasp, person.vec(0.1 * cfg.via_m, 0.1 * cfg.via_rad))
@@ -667,7 +701,11 @@ def demonstrate(
         t_br = g + 0.8 * du["ret"]
         jb = min(int(np.searchsorted(times, t_br)), n - 1)
         dev = person.vec_above(cfg.via_m, cfg.via_rad, up)
-        free[DRIVER_B].around(g, t_br, mandrel.T, M[i], mandrel.T[jb], B_open, B_rest_next, turn, dev, "late")
+        # B unrolls the pull and the lift: back to its rest roll.
+        unroll_b = (T_N[jg - 1][:3, 2], -(geo.phi_pulled - geo.phi_release) - rot_lift)
+        free[DRIVER_B].around(
+            g, t_br, mandrel.T, M[i], mandrel.T[jb], B_open, B_rest_next, turn, dev, "late", spin=unroll_b
+        )
         free[DRIVER_B].hold(t_br, np.inf, B_rest_next)
         G_a_cur = G_a_re[i]
         t_stop = end if i < n_cycles - 1 else np.inf

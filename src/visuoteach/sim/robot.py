@@ -125,6 +125,28 @@ class SimRobot:
             )
         self.command_joints(res.q)
 
+    def inverse_kinematics(self, T_base_ee: NDArray[np.float64], q_seed: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Joint positions (rad, shape (7,)) that put the flange at ``T_base_ee`` by the robot's own model,
+        from ``q_seed`` and pulled towards it in the null space; the robot does not move.
+
+        Raises
+        ------
+        UnreachableError
+            If the pose is out of reach.
+        JointLimitError
+            If the solution is outside the joint limits.
+        """
+        T = se3.as_pose(T_base_ee, f"robot {self.name}: flange pose")
+        q_seed = np.asarray(q_seed, dtype=float)
+        res = solve_ik(self._model, T, q_seed, q_rest=q_seed)
+        if not res.ok(self.ik_tol_m, self.ik_tol_rad):
+            raise UnreachableError(
+                f"robot {self.name}: flange pose out of reach (inverse kinematics residual "
+                f"{res.position_error_m * 1e3:.2f} mm, {np.degrees(res.rotation_error_rad):.2f} deg)"
+            )
+        self._check_limits(res.q)
+        return res.q
+
     def set_jaw(self, closed: bool) -> None:
         tool = self._arm.tool
         if tool is None or not tool.startswith("driver"):

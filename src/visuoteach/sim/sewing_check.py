@@ -168,15 +168,20 @@ class StitchResult:
 
 
 def _slot_table(design: MandrelDesign) -> tuple[NDArray[np.float64], ...]:
-    """Per slot: angle of its normal, axial centre, half length, half width. Slots must be axial."""
+    """Per slot: angle of its normal, axial centre, half length, half width, and whether its long side is
+    axial (else around the circumference). Normals must be radial."""
     T = np.stack([s.T_mandrel_slot for s in design.slots])
     n, x = T[:, :3, 2], T[:, :3, 0]
-    if np.abs(n[:, 2]).max() > 1e-9 or np.abs(np.abs(x[:, 2]) - 1.0).max() > 1e-9:
-        raise InvalidInputError("wall distance: slots must be axial with radial normals (the regular design)")
+    axial = np.abs(np.abs(x[:, 2]) - 1.0) < 1e-9
+    across = np.abs(x[:, 2]) < 1e-9
+    if np.abs(n[:, 2]).max() > 1e-9 or not np.all(axial | across):
+        raise InvalidInputError(
+            "wall distance: slots must have radial normals and lie along or across the axis (the regular design)"
+        )
     ang = np.arctan2(n[:, 1], n[:, 0])
     half_len = np.array([s.length_m / 2 for s in design.slots])
     half_w = np.array([s.width_m / 2 for s in design.slots])
-    return ang, T[:, 2, 3], half_len, half_w
+    return ang, T[:, 2, 3], half_len, half_w, axial
 
 
 def _tube_sdf(rho, z, R, Ri, half_L):
@@ -216,7 +221,7 @@ def wall_distance(
     Parameters
     ----------
     design : MandrelDesign
-        An axial-slot design (as :meth:`MandrelDesign.regular` makes).
+        A regular design (:meth:`MandrelDesign.regular`): radial slots along or across the axis.
     points_mandrel : ndarray, shape (..., 3)
         Points in the mandrel frame (m).
     reach_m : float
@@ -231,36 +236,81 @@ def wall_distance(
     shape = p.shape[:-1]
     p = p.reshape(-1, 3)
     R, Ri, half_L = design.outer_radius_m, design.outer_radius_m - design.wall_m, design.length_m / 2
-    ang_s, z_s, hl_s, hw_s = _slot_table(design)
+    ang_all, z_all, hl_all, hw_all, axial = _slot_table(design)
     out = np.empty(len(p))
     for i0 in range(0, len(p), chunk):
         q = p[i0 : i0 + chunk]
         rho, z = np.hypot(q[:, 0], q[:, 1]), q[:, 2]
         ang = np.arctan2(q[:, 1], q[:, 0])
         d = _tube_sdf(rho, z, R, Ri, half_L)
-        # The nearest slot in angle among those whose axial range (grown by reach) holds the point.
-        dz = np.abs(z[:, None] - z_s[None, :]) - hl_s[None, :]
-        dang = np.abs((ang[:, None] - ang_s[None, :] + np.pi) % (2 * np.pi) - np.pi)
-        dang = np.where(dz <= reach_m, dang, np.inf)
-        j = np.argmin(dang, axis=1)
-        rows = np.arange(len(q))
-        near = np.isfinite(dang[rows, j]) & (rho * np.sin(np.minimum(dang[rows, j], np.pi / 2)) < hw_s[j] + reach_m)
-        if np.any(near):
-            jn, rn, zn = j[near], rho[near], z[near]
-            a = ang[near] - ang_s[jn]
-            u, v = rn * np.cos(a), rn * np.sin(a)
-            hw = hw_s[jn]
-            dzn = np.abs(zn - z_s[jn]) - hl_s[jn]  # <= 0 inside the slot's axial range
-            core = dzn <= -reach_m
-            d_core = _slot_section_distance(u, v, rn, R, Ri, hw)
-            d_core = np.minimum(d_core, reach_m)
-            # Near the slot's ends: max(tube, -box), the box spanning the wall radially.
-            box = np.stack([dzn, np.abs(v) - hw, np.abs(u - (R + Ri) / 2) - (R - Ri)], axis=1)
-            box_sdf = np.linalg.norm(np.maximum(box, 0.0), axis=1) + np.minimum(box.max(axis=1), 0.0)
-            d_end = np.maximum(d[near], -box_sdf)
-            d[near] = np.where(core, d_core, d_end)
+        if axial.any():
+            k = axial
+            _over_axial_slots(d, rho, z, ang, ang_all[k], z_all[k], hl_all[k], hw_all[k], R, Ri, reach_m)
+        if (~axial).any():
+            k = ~axial
+            _over_across_slots(d, rho, z, ang, ang_all[k], z_all[k], hl_all[k], hw_all[k], R, Ri, reach_m)
         out[i0 : i0 + chunk] = d
     return out.reshape(shape)
+
+
+def _over_axial_slots(d, rho, z, ang, ang_s, z_s, hl_s, hw_s, R, Ri, reach_m) -> None:
+    """Correct ``d`` (the tube's distance) in place for points over slots whose long side is axial."""
+    # The nearest slot in angle among those whose axial range (grown by reach) holds the point.
+    dz = np.abs(z[:, None] - z_s[None, :]) - hl_s[None, :]
+    dang = np.abs((ang[:, None] - ang_s[None, :] + np.pi) % (2 * np.pi) - np.pi)
+    dang = np.where(dz <= reach_m, dang, np.inf)
+    j = np.argmin(dang, axis=1)
+    rows = np.arange(len(d))
+    near = np.isfinite(dang[rows, j]) & (rho * np.sin(np.minimum(dang[rows, j], np.pi / 2)) < hw_s[j] + reach_m)
+    if np.any(near):
+        jn, rn, zn = j[near], rho[near], z[near]
+        a = ang[near] - ang_s[jn]
+        u, v = rn * np.cos(a), rn * np.sin(a)
+        hw = hw_s[jn]
+        dzn = np.abs(zn - z_s[jn]) - hl_s[jn]  # <= 0 inside the slot's axial range
+        core = dzn <= -reach_m
+        d_core = _slot_section_distance(u, v, rn, R, Ri, hw)
+        d_core = np.minimum(d_core, reach_m)
+        # Near the slot's ends: max(tube, -box), the box spanning the wall radially.
+        box = np.stack([dzn, np.abs(v) - hw, np.abs(u - (R + Ri) / 2) - (R - Ri)], axis=1)
+        box_sdf = np.linalg.norm(np.maximum(box, 0.0), axis=1) + np.minimum(box.max(axis=1), 0.0)
+        d_end = np.maximum(d[near], -box_sdf)
+        d[near] = np.where(core, d_core, d_end)
+
+
+def _over_across_slots(d, rho, z, ang, ang_s, z_s, hl_s, hw_s, R, Ri, reach_m) -> None:
+    """Correct ``d`` in place for points over slots whose long side runs around the circumference.
+
+    Such a slot's side walls are the planes ``z = z_s +- hw``, its ends planes parallel to its normal at
+    ``+-hl`` from it. Within its length (at least ``reach_m`` inside the ends) the wall's section through
+    the axis is the band ``Ri <= rho <= R`` cut by the strip ``|z - z_s| < hw``, and the nearest material
+    lies in that section, so the 2-D distance to it is the exact 3-D distance (reported up to ``reach_m``).
+    """
+    a = (ang[:, None] - ang_s[None, :] + np.pi) % (2 * np.pi) - np.pi
+    along = rho[:, None] * np.sin(a)  # offset from the slot's mid-plane, along its long side
+    facing = np.cos(a) > 0
+    dz = np.abs(z[:, None] - z_s[None, :])
+    ok = facing & (np.abs(along) - hl_s[None, :] <= reach_m) & (dz < hw_s[None, :] + reach_m)
+    dz = np.where(ok, dz, np.inf)
+    j = np.argmin(dz, axis=1)
+    rows = np.arange(len(d))
+    near = np.isfinite(dz[rows, j])
+    if not np.any(near):
+        return
+    jn, rn = j[near], rho[near]
+    hw, hl = hw_s[jn], hl_s[jn]
+    dzn = dz[near, jn]
+    u_along = np.abs(along[near, jn])
+    u_norm = rn * np.cos(a[near, jn])
+    inside = (rn >= Ri) & (rn <= R) & (dzn >= hw)
+    depth = np.minimum(np.minimum(rn - Ri, R - rn), dzn - hw)
+    gap = np.hypot(np.maximum(np.maximum(Ri - rn, rn - R), 0.0), np.maximum(hw - dzn, 0.0))
+    d_core = np.minimum(np.where(inside, -depth, gap), reach_m)
+    core = u_along <= hl - reach_m
+    box = np.stack([u_along - hl, dzn - hw, np.abs(u_norm - (R + Ri) / 2) - (R - Ri)], axis=1)
+    box_sdf = np.linalg.norm(np.maximum(box, 0.0), axis=1) + np.minimum(box.max(axis=1), 0.0)
+    d_end = np.maximum(d[near], -box_sdf)
+    d[near] = np.where(core, d_core, d_end)
 
 
 # --------------------------------------------------------------------------------------------------------

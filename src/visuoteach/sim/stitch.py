@@ -4,13 +4,13 @@ A stitch is a rotation of the needle about its own axis through its centre: the 
 circle in through the entry slot, under the wall, and out through the exit slot; the handover moves the
 grasp from driver A to driver B without the needle leaving that circle. Everything is expressed in the
 stitch frame of a slot pair (:meth:`visuoteach.vision.sewing.MandrelDesign.T_mandrel_stitch`: origin on
-the outer surface midway between the slots, ``z`` the outward normal, ``x`` from entry to exit, ``y`` along
-the mandrel axis), so one geometry serves every pair.
+the outer surface midway between the slots, ``z`` the outward normal, ``x`` from entry to exit, ``y = z x
+x``), so one geometry serves every pair.
 
 Geometry
 --------
-The needle's plane contains the stitch ``x`` axis and is tilted by ``tilt_rad`` from the mandrel's
-cross-section (the ``xz`` plane) about ``x``; its centre is ``(0, y_c, h)``. The needle frame at drive
+The needle's plane contains the stitch ``x`` axis and is tilted by ``tilt_rad`` from the stitch's ``xz``
+plane about ``x``; its centre is ``(0, y_c, h)``. The needle frame at drive
 angle ``phi`` is::
 
     T_stitch_needle(phi) = Trans(0, y_c, h) · Rx(tilt) · R0 · Rz(phi),   R0 = [x_s, z_s, -y_s] (columns)
@@ -18,35 +18,33 @@ angle ``phi`` is::
 so the needle's axis is ``-y_s`` tipped up by the tilt, the tail sits at circle angle ``phi`` and the tip at
 ``phi + pi`` (angles in the needle plane, from ``x_s`` towards ``z_s``), and increasing ``phi`` drives the
 tip forward (the needle frame's convention). The drivers hold the needle with their shafts along the
-needle's axis (:meth:`NeedleSpec.T_tool_needle`), so the tilt is also how steeply the shafts rise from the
-mandrel surface.
+needle's axis (:meth:`NeedleSpec.T_tool_needle`: A along it, B against it, from the other side), so the
+tilt is also how steeply the shafts rise from, or fall towards, the mandrel surface.
 
 As the needle turns, its arc sweeps its whole circle, so the wall clearance of the stitch is the smallest
 distance from the circle to the wall (:func:`visuoteach.sim.sewing_check.wall_distance`) less the wire
 radius, and it depends only on the centre: :func:`solve_stitch_geometry` maximises it over the height
-``h`` (a bounded scalar search after a grid), subject to the circle dipping below the inner surface, and
-sets ``y_c`` so the tip crosses the outer surface at the slots' mid-length. For the packaged design
-(outer radius 12 mm, wall 1 mm, 2 mm x 10 mm slots 5 mm apart, 4 mm needle, 0.25 mm wire) the best
-clearance falls with the tilt (``python -m visuoteach.sim.stitch`` prints it):
+``h`` above the outer surface (a bounded scalar search after a grid), subject to the circle dipping below
+the inner surface, and sets ``y_c`` so the tip crosses the outer surface at the slots' mid-length.
 
-=========  ============  ==============  ==============================
-tilt       best height   clearance       lowest point of the circle
-=========  ============  ==============  ==============================
-0 deg      2.26 mm       0.174 mm        0.74 mm under the inner surface
-10 deg     2.21 mm       0.167 mm        0.73 mm under
-20 deg     2.07 mm       0.146 mm        0.69 mm under
-30 deg     1.83 mm       0.109 mm        0.64 mm under
-40 deg     1.51 mm       0.055 mm        0.55 mm under
-=========  ============  ==============  ==============================
+The packaged design has axial pairs (outer radius 12 mm, wall 1 mm, 6 mm x 2 mm slots across the axis,
+6.5 mm apart along it, 4 mm needle, 0.25 mm wire): the needle's plane contains the mandrel's axis, its
+section of the wall is straight, and the drivers' shafts (along the needle's axis) cross over the
+mandrel's top from either side, so no tilt is needed (``python -m visuoteach.sim.stitch`` prints the
+table):
 
-The binding constraints are the slots' edges: the needle crosses the 1 mm wall at about 38 deg to the
-radial direction, drifting 0.8 mm across the 2 mm slot between the outer and the inner surface, and at the
-optimum the four edges it passes (each slot's outer edge on the far side, inner edge on the near side) are
-equally close, 0.42 mm from the wire's centreline at 0 deg; so the tip crosses the wall's mid-surface
-0.2-0.3 mm off the slot's centre line, not on it. At 0 deg the
-drivers' shafts would lie along the mandrel 1.7 mm above its surface, through the mandrel body; the
-default 20 deg lifts them off it for 0.03 mm of clearance (and the centre moves 0.9 mm along the axis to
-keep the crossings at the slots' mid-length).
+=========  ============  ==============
+tilt       best height   clearance
+=========  ============  ==============
+0 deg      1.62 mm       0.298 mm
+10 deg     1.58 mm       0.291 mm
+20 deg     1.46 mm       0.270 mm
+30 deg     1.26 mm       0.233 mm
+=========  ============  ==============
+
+A tilt lowers one driver's shaft towards the mandrel as it raises the other's. With circumferential pairs
+(the needle's plane a cross-section of the mandrel) both shafts run along the mandrel from its free end,
+through its body at 0 deg; a tilt of about 20 deg lifts them off it.
 
 Drive angles (solved from the tip's crossings of the outer surface): ``phi_start`` the tip 1.5 mm of arc
 before its entry; ``phi_entry`` / ``phi_exit`` the tip crossing the outer surface in the entry / exit slot;
@@ -70,7 +68,7 @@ from visuoteach.vision.sewing import MandrelDesign, NeedleSpec
 
 __all__ = ["DEFAULT_TILT_RAD", "StitchGeometry", "solve_stitch_geometry"]
 
-DEFAULT_TILT_RAD = float(np.radians(20.0))
+DEFAULT_TILT_RAD = 0.0  # axial pairs: the shafts cross over the mandrel's top, clear of it (see above)
 _R0 = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # columns x_s, z_s, -y_s
 _LEAD_M = 0.0015  # arc the tip travels before its entry, and the tail after its exit
 
@@ -173,7 +171,7 @@ def solve_stitch_geometry(
             return -1.0
         return float(wall_distance(design, pm).min()) - w
 
-    hs = np.linspace(-r, r, 41)
+    hs = np.linspace(0.0, r, 41)  # the centre above the outer surface: the arc dips in from above
     scores = np.array([score(h) for h in hs])
     i = int(np.argmax(scores))
     lo, hi = hs[max(i - 1, 0)], hs[min(i + 1, len(hs) - 1)]
@@ -233,7 +231,7 @@ if __name__ == "__main__":  # pragma: no cover - prints the table of the module 
     for deg in (0, 10, 20, 30, 40):
         g = solve_stitch_geometry(d, n, np.radians(deg))
         print(
-            f"tilt {deg:2d} deg: centre height {g.centre_m[2] * 1e3:.3f} mm, axial {g.centre_m[1] * 1e3:+.3f} mm, "
+            f"tilt {deg:2d} deg: centre height {g.centre_m[2] * 1e3:.3f} mm, y_c {g.centre_m[1] * 1e3:+.3f} mm, "
             f"clearance {g.clearance_m * 1e3:.3f} mm, entry {np.degrees(g.phi_entry):.1f} deg, "
             f"exit {np.degrees(g.phi_exit):.1f} deg"
         )

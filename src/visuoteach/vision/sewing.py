@@ -15,7 +15,7 @@ Frames
     The mandrel tool frame: origin on the cylinder axis at mid-length, ``z`` along the axis.
 ``slot``
     Origin at the slot's centre on the outer surface, ``z`` the outward normal, ``x`` along the slot's
-    long side (the mandrel axis, for the regular design), ``y = z x x``.
+    long side, ``y = z x x``.
 ``stitch``
     One per slot pair: origin on the outer surface midway (in angle) between the entry and exit slots,
     ``z`` the outward normal there, ``x`` the surface tangent pointing from the entry slot to the exit
@@ -26,7 +26,7 @@ File format: under the mandrel tool (``tools.mandrel.design``) and a top-level `
 .. code-block:: yaml
 
     objects:
-      needle: {radius_m: 0.004, arc_rad: 3.14159, wire_radius_m: 0.00025, grasp_angle_rad: 0.35}
+      needle: {radius_m: 0.004, arc_rad: 3.14159, wire_radius_m: 0.00025, grasp_angle_rad: 0.2}
     tools:
       mandrel:
         ...
@@ -34,11 +34,18 @@ File format: under the mandrel tool (``tools.mandrel.design``) and a top-level `
           outer_radius_m: 0.012
           wall_m: 0.001
           length_m: 0.060
-          slot_length_m: 0.010     # along the mandrel axis
-          slot_width_m: 0.002      # around the circumference
+          pair_direction: axial    # entry and exit slots one behind the other along the axis
+          slot_length_m: 0.006     # across the stitch (around the circumference, for axial pairs)
+          slot_width_m: 0.002      # along the stitch
           pair_spacing_m: 0.005    # entry to exit slot centre, along the surface
           rings_z_m: [-0.015, 0.0, 0.015]
           pairs_per_ring: 8
+
+Axial pairs (the packaged design) put the needle's plane through the mandrel's axis, so the drivers,
+whose shafts lie along the needle's axis, reach the stitch from either side of the mandrel (driver A from
+one side with :meth:`NeedleSpec.T_tool_needle`, driver B from the other with its ``flipped`` grasp) and
+never cross; ``circumferential`` pairs put it in the mandrel's cross-section, where both shafts run along
+the mandrel from its free end.
 """
 
 from __future__ import annotations
@@ -77,7 +84,7 @@ class NeedleSpec:
     radius_m: float = 0.004
     arc_rad: float = float(np.pi)
     wire_radius_m: float = 0.00025
-    grasp_angle_rad: float = 0.35
+    grasp_angle_rad: float = 0.2
 
     def points(self, n: int = 64, theta: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
         """Points on the arc in the needle frame (m), from tail to tip, shape (n, 3)."""
@@ -94,17 +101,21 @@ class NeedleSpec:
         """Unit direction the tip moves in when the needle is driven forward, needle frame, shape (3,)."""
         return np.array([-np.sin(self.arc_rad), np.cos(self.arc_rad), 0.0])
 
-    def T_tool_needle(self, grasp_angle_rad: float | None = None) -> NDArray[np.float64]:
+    def T_tool_needle(self, grasp_angle_rad: float | None = None, flipped: bool = False) -> NDArray[np.float64]:
         """The needle's pose in a driver's tool frame when the jaws (tool origin) hold it at an arc angle.
 
         The needle plane is perpendicular to the driver's shaft (needle ``z`` = tool ``z``) and the wire
         crosses the jaws along tool ``y``: the needle frame is the tool frame turned about ``z`` so that
-        the grasp point lies on the tool origin with the arc's tangent along tool ``y``.
+        the grasp point lies on the tool origin with the arc's tangent along tool ``y``. ``flipped``: held
+        from the other side of its plane (needle ``z`` = tool ``-z``, the needle turned by pi about the
+        jaws' ``x``), as the second driver of a handover holds it, its shaft opposite the first's.
         """
         th = self.grasp_angle_rad if grasp_angle_rad is None else grasp_angle_rad
         # Rotate about z by -th: the grasp point r(cos th, sin th) goes to (r, 0), tangent to +y.
         c, s = np.cos(-th), np.sin(-th)
         R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        if flipped:
+            R = np.diag([1.0, -1.0, -1.0]) @ R
         return se3.make(R, [-self.radius_m, 0.0, 0.0])
 
 
@@ -153,27 +164,54 @@ class MandrelDesign:
         pair_spacing_m: float = 0.005,
         rings_z_m: tuple[float, ...] = (-0.015, 0.0, 0.015),
         pairs_per_ring: int = 8,
+        pair_direction: str = "circumferential",
     ) -> MandrelDesign:
-        """Rings of slot pairs: in each ring, ``pairs_per_ring`` pairs evenly around the axis, each pair
-        two axial slots ``pair_spacing_m`` apart along the surface (entry first, counter-clockwise)."""
+        """Rings of slot pairs: in each ring, ``pairs_per_ring`` pairs evenly around the axis.
+
+        ``pair_direction="circumferential"``: each pair two axial slots ``pair_spacing_m`` apart around
+        the surface (entry first, counter-clockwise). ``"axial"``: two slots across the axis (their long
+        side around the circumference), one behind the other along it, ``pair_spacing_m`` apart, the entry
+        at the larger ``z`` (the stitch runs towards ``-z``).
+        """
         if min(outer_radius_m, wall_m, length_m, slot_length_m, slot_width_m, pair_spacing_m) <= 0:
             raise InvalidInputError("mandrel design: dimensions must be positive")
         if wall_m >= outer_radius_m:
             raise InvalidInputError("mandrel design: the wall must be thinner than the radius")
+        if pair_direction not in ("circumferential", "axial"):
+            raise InvalidInputError(
+                f"mandrel design: pair_direction must be circumferential or axial, got {pair_direction!r}"
+            )
+        axial = pair_direction == "axial"
         half = pair_spacing_m / (2.0 * outer_radius_m)
-        if pair_spacing_m <= slot_width_m or 2 * half * pairs_per_ring >= 2 * np.pi:
+        if pair_spacing_m <= slot_width_m:
             raise InvalidInputError("mandrel design: slot pairs overlap")
+        if axial:
+            # Neighbouring pairs of a ring must not touch: the slots' chord against the pitch.
+            if 2 * np.arcsin(min(1.0, slot_length_m / (2 * outer_radius_m))) >= 2 * np.pi / pairs_per_ring:
+                raise InvalidInputError("mandrel design: slot pairs overlap")
+        elif 2 * half * pairs_per_ring >= 2 * np.pi:
+            raise InvalidInputError("mandrel design: slot pairs overlap")
+        reach = pair_spacing_m / 2 + slot_width_m / 2 if axial else slot_length_m / 2
         slots, pairs = [], []
         for z in rings_z_m:
-            if abs(z) + slot_length_m / 2 > length_m / 2:
+            if abs(z) + reach > length_m / 2:
                 raise InvalidInputError(f"mandrel design: ring at z={z} m does not fit the mandrel length")
             for k in range(pairs_per_ring):
                 phi = 2.0 * np.pi * k / pairs_per_ring
                 ids = []
-                for a in (phi - half, phi + half):
-                    normal = np.array([np.cos(a), np.sin(a), 0.0])
-                    x = np.array([0.0, 0.0, 1.0])
-                    T = se3.make(np.column_stack([x, np.cross(normal, x), normal]), outer_radius_m * normal + [0, 0, z])
+                if axial:
+                    normal = np.array([np.cos(phi), np.sin(phi), 0.0])
+                    x = np.array([-np.sin(phi), np.cos(phi), 0.0])  # the slot's long side: around the axis
+                    places = [(normal, x, z + pair_spacing_m / 2), (normal, x, z - pair_spacing_m / 2)]
+                else:
+                    places = [
+                        (np.array([np.cos(a), np.sin(a), 0.0]), np.array([0.0, 0.0, 1.0]), z)
+                        for a in (phi - half, phi + half)
+                    ]
+                for normal, x, zs in places:
+                    T = se3.make(
+                        np.column_stack([x, np.cross(normal, x), normal]), outer_radius_m * normal + [0, 0, zs]
+                    )
                     ids.append(len(slots))
                     slots.append(Slot(len(slots), T, slot_length_m, slot_width_m))
                 pairs.append((ids[0], ids[1]))
@@ -188,11 +226,9 @@ class MandrelDesign:
         unknown = set(node) - allowed
         if unknown:
             raise InvalidInputError(f"{where}: unknown keys {sorted(unknown)}")
+        conv = {"rings_z_m": lambda v: tuple(float(z) for z in v), "pairs_per_ring": int, "pair_direction": str}
         try:
-            kwargs = {
-                k: (tuple(float(z) for z in v) if k == "rings_z_m" else (int(v) if k == "pairs_per_ring" else float(v)))
-                for k, v in node.items()
-            }
+            kwargs = {k: conv.get(k, float)(v) for k, v in node.items()}
         except (TypeError, ValueError) as exc:
             raise InvalidInputError(f"{where}: {exc}") from None
         try:

@@ -7,7 +7,7 @@
 version: 1
 objects:
   # The curved needle (format: visuoteach/vision/sewing.py): a half circle 8 mm across.
-  needle: {radius_m: 0.004, arc_rad: 3.141592653589793, wire_radius_m: 0.00025, grasp_angle_rad: 0.35}
+  needle: {radius_m: 0.004, arc_rad: 3.141592653589793, wire_radius_m: 0.00025, grasp_angle_rad: 0.2}
 tools:
   driver_a:
     dictionary: DICT_4X4_50
@@ -26,13 +26,16 @@ tools:
     prism: {faces: 8, marker_size_m: 0.010, quiet_zone_m: 0.001, ids: [10, 11, 12, 13, 14, 15, 16, 17]}
     T_tool_body: {translation: [0.0, 0.0, -0.045], rotvec: [0.0, 0.0, 0.0]}
     frames:
-      flange: {translation: [0.0, 0.0, -0.120], rotvec: [0.0, 0.0, 0.0]}
+      # Turned on arm C's flange so that its joint 7 sits near the middle of its range at home: the turn
+      # presenting any slot pair (+-180 deg) then fits joint 7's +-170 deg.
+      flange: {translation: [0.0, 0.0, -0.120], rotvec: [0.0, 0.0, 2.5]}
     design:
       outer_radius_m: 0.012
       wall_m: 0.001
       length_m: 0.060
-      slot_length_m: 0.010
+      pair_direction: axial
+      slot_length_m: 0.006
       slot_width_m: 0.002
-      pair_spacing_m: 0.005
+      pair_spacing_m: 0.0065
       rings_z_m: [-0.015, 0.0, 0.015]
       pairs_per_ring: 8
