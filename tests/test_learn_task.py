@@ -12,7 +12,7 @@ from visuoteach.demo.segment import PrimitiveMismatchError
 from visuoteach.demo.synthetic import T_B_NEEDLE, sewing_demos
 from visuoteach.errors import InvalidInputError
 from visuoteach.geometry import se3
-from visuoteach.learn import TaskModel, fit_task
+from visuoteach.learn import ReferenceChart, TangentChart, TaskModel, fit_task
 
 FAST = {"k_values": range(1, 5), "n_reference": 100}
 
@@ -137,3 +137,105 @@ def test_bad_input(sewing):
     )
     with pytest.raises(InvalidInputError, match="two-tools: tools"):
         fit_task([demos[0], other])
+
+
+# -- turns past pi within a primitive -------------------------------------------------------------------
+
+
+def _turning_demo(rng, i, turn_rad, moving_axis):
+    """A tool turning ``turn_rad`` about z (or about an axis that moves: z, tilted back and forth about x
+    and drifting about y), each demonstration with its own timing, a small offset and noise."""
+    n = int(rng.integers(150, 220))
+    u = np.linspace(0, 1, n)
+    w = u + 0.15 * np.sin(np.pi * u) * (1 - u) * rng.uniform(-1, 1)
+    R = _turning(w, turn_rad, moving_axis) * Rotation.from_rotvec(rng.normal(0, 0.01, 3))
+    R = R * Rotation.from_rotvec(rng.normal(0, 0.002, (n, 3)))
+    p = np.column_stack([0.2 * w, 0.05 * np.sin(np.pi * w), np.full(n, 0.4)]) + rng.normal(0, 5e-4, 3)
+    T = se3.make(R.as_matrix(), p + rng.normal(0, 1e-4, (n, 3)))
+    return Demonstration({"tool": u * 2.5}, {"tool": T}, (), {"tools": ["tool"], "task": "turn"}, f"turn[{i}]")
+
+
+def _turning(w, turn_rad, moving_axis):
+    R = Rotation.from_rotvec(np.outer(turn_rad * w, [0.0, 0.0, 1.0]))
+    if moving_axis:
+        R = Rotation.from_rotvec(np.outer(0.5 * np.sin(2 * np.pi * w), [1.0, 0.0, 0.0])) * R
+        R = R * Rotation.from_rotvec(np.outer(0.6 * w, [0.0, 1.0, 0.0]))
+    return R
+
+
+def _aligned_mean(stream):
+    """The chordal mean over the demonstrations of each one's rotation at the reference's phases."""
+    per = []
+    for s_i, x_i in stream.demos:
+        T_i = stream.chart.to_poses(x_i, s_i)
+        u, k = np.unique(s_i, return_index=True)
+        per.append(se3.resample(u, T_i[k], stream.s))
+    return np.stack([se3.mean(np.stack([p[j] for p in per])) for j in range(len(stream.s))])
+
+
+@pytest.mark.parametrize(("turn_deg", "moving_axis"), [(300.0, False), (400.0, False), (360.0, True)])
+def test_turns_past_pi_are_reproduced_without_a_wrap(rng, turn_deg, moving_axis):
+    demos = [_turning_demo(rng, i, np.radians(turn_deg), moving_axis) for i in range(5)]
+    model = fit_task(demos, **FAST)
+    st = model.primitives[0].streams["tool"]
+    assert isinstance(st.chart, ReferenceChart)
+    # The GMR mean follows the demonstrations' aligned mean (they differ from it by up to 10-13 degrees at a
+    # phase: their timing, which DTW matches only to a sample) to within a few degrees, at every phase ...
+    err = se3.rotation_angle(st.T, _aligned_mean(st))
+    assert err.max() < np.radians(5.0) and err.mean() < np.radians(1.5)
+    # ... and turns the whole way, smoothly: no spin back through a wrap.
+    steps = se3.rotation_angle(st.T[:-1], st.T[1:])
+    assert steps.max() < 4 * np.radians(turn_deg) / len(st.s)
+    truth_path = np.sum(
+        se3.rotation_angle(
+            se3.make(_turning(st.s[:-1], np.radians(turn_deg), moving_axis).as_matrix()),
+            se3.make(_turning(st.s[1:], np.radians(turn_deg), moving_axis).as_matrix()),
+        )
+    )
+    assert np.sum(steps) == pytest.approx(truth_path, rel=0.03)
+    # GMR between the stored phases too (within the chords between them).
+    T_q, _ = st.at(np.array([0.123, 0.5, 0.877]))
+    assert se3.rotation_angle(T_q, se3.resample(st.s, st.T, [0.123, 0.5, 0.877])).max() < 5e-3  # the chords
+    # The fixed chart about the mean, on the same demonstrations: past 180 degrees either side of the mean it
+    # wraps and its mean spins away; a 300-degree turn about a fixed axis stays within it.
+    fixed = fit_task(demos, fixed_chart_max_rad=np.pi, **FAST).primitives[0].streams["tool"]
+    assert isinstance(fixed.chart, TangentChart)
+    fixed_err = se3.rotation_angle(fixed.T, _aligned_mean(st)).max()
+    assert fixed_err > np.radians(90.0) if turn_deg > 300 else fixed_err < np.radians(10.0)
+
+
+def test_reference_chart_through_pi_and_the_model_file(rng, tmp_path):
+    # Every stream in the reference chart, on the yaw through +-pi: continuous, on the truth.
+    demos = [_yaw_demo(rng, i) for i in range(5)]
+    model = fit_task(demos, fixed_chart_max_rad=None, **FAST)
+    s, T, _ = model.primitives[0].reference("tool")
+    assert isinstance(model.primitives[0].streams["tool"].chart, ReferenceChart)
+    assert se3.rotation_angle(T[:-1], T[1:]).max() < 0.05
+    truth = Rotation.from_euler("zyx", np.column_stack([2.6 + 1.1 * s, 0.2 * s, np.full(len(s), 0.1)])).as_matrix()
+    assert se3.rotation_angle(T, se3.make(truth)).max() < 0.03
+    model.save(tmp_path / "task.json")
+    back = TaskModel.load(tmp_path / "task.json")
+    np.testing.assert_allclose(back.primitives[0].streams["tool"].T, T, atol=1e-12)
+    np.testing.assert_allclose(
+        back.primitives[0].streams["tool"].at(0.3)[0], model.primitives[0].streams["tool"].at(0.3)[0], atol=1e-12
+    )
+
+
+def test_version_1_files_still_load(sewing, tmp_path):
+    """A file of the first version (one fixed R0 per stream) loads as fixed charts."""
+    import json
+
+    _, model = sewing
+    model.save(tmp_path / "v2.json")
+    d = json.loads((tmp_path / "v2.json").read_text())
+    assert d["version"] == 2
+    d["version"] = 1
+    for p in d["primitives"]:
+        for st in p["streams"].values():
+            st["R0"] = st.pop("chart")["R0"]  # the synthetic sewing task's streams stay within 90 degrees
+    (tmp_path / "v1.json").write_text(json.dumps(d))
+    back = TaskModel.load(tmp_path / "v1.json")
+    for p, q in zip(model.primitives, back.primitives, strict=True):
+        for tool in p.streams:
+            assert isinstance(q.streams[tool].chart, TangentChart)
+            np.testing.assert_allclose(q.streams[tool].T, p.streams[tool].T, atol=1e-12)

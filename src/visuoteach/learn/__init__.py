@@ -2,7 +2,7 @@
 
 from visuoteach.learn.align import Alignment, align, choose_reference, warp_to
 from visuoteach.learn.evaluate import HeldOutError, held_out_error, leave_one_out
-from visuoteach.learn.features import TangentChart
+from visuoteach.learn.features import ReferenceChart, TangentChart
 from visuoteach.learn.gmm import GMM, GMMFit, fit_gmm
 from visuoteach.learn.gmr import GMR
 from visuoteach.learn.schedule import SpeedSchedule, SpeedThresholds, sampling_ratio, speed_schedule, spread
@@ -15,6 +15,7 @@ __all__ = [
     "GMMFit",
     "HeldOutError",
     "PrimitiveModel",
+    "ReferenceChart",
     "SpeedSchedule",
     "SpeedThresholds",
     "StreamModel",

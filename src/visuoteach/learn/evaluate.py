@@ -11,8 +11,10 @@ from visuoteach.demo.demonstration import Demonstration
 from visuoteach.demo.frames import grasps, object_centric
 from visuoteach.demo.segment import segment
 from visuoteach.errors import InvalidInputError
-from visuoteach.learn.align import warp_to
-from visuoteach.learn.task import TaskModel, fit_task
+from visuoteach.geometry import se3
+from visuoteach.learn.align import standardisation, warp_to
+from visuoteach.learn.features import alignment_features
+from visuoteach.learn.task import TaskModel, alignment_series, fit_task
 
 __all__ = ["HeldOutError", "held_out_error", "leave_one_out"]
 
@@ -42,7 +44,8 @@ def held_out_error(model: TaskModel, demo: Demonstration) -> HeldOutError:
 
     The demonstration is expressed in the model's frames (:func:`~visuoteach.demo.frames.object_centric`,
     with the model's static tools), aligned to the reference mean by DTW over the primitive's moving tools
-    together, and compared with the GMR mean at the phases found.
+    together (positions and rotation matrices, as when fitting), and compared with the GMR mean at the
+    phases found.
     """
     segs = segment(demo)
     if len(segs) != len(model.primitives):
@@ -55,18 +58,13 @@ def held_out_error(model: TaskModel, demo: Demonstration) -> HeldOutError:
         moving = [t for t, st in prim.streams.items() if not st.static] or list(prim.streams)
         base = moving[0]
         tb = streams[base].times
-        x_ref, x = [], []
-        for tool in moving:
-            sm = prim.streams[tool]
-            f = sm.chart.to_features(streams[tool].T)
-            x.append(np.column_stack([np.interp(tb, streams[tool].times, f[:, j]) for j in range(6)]))
-            x_ref.append(sm.mean)
-        xr, xd = np.hstack(x_ref), np.hstack(x)
-        mu, sd = xr.mean(axis=0), np.maximum(xr.std(axis=0), 1e-9)
+        xd, blocks = alignment_series(streams, moving)
+        xr = np.hstack([alignment_features(prim.streams[tool].T) for tool in moving])
+        mu, sd = standardisation(xr, blocks)
         phase, _ = warp_to((xr - mu) / sd, (xd - mu) / sd)
-        for tool, xt in zip(moving, x, strict=True):
+        for tool in moving:
             T_hat, _ = prim.streams[tool].at(phase)
-            T_obs = prim.streams[tool].chart.to_poses(xt)
+            T_obs = se3.resample(streams[tool].times, streams[tool].T, tb)
             d_pos.append(np.linalg.norm(T_hat[:, :3, 3] - T_obs[:, :3, 3], axis=1))
             R = np.swapaxes(T_hat[:, :3, :3], 1, 2) @ T_obs[:, :3, :3]
             d_rot.append(np.arccos(np.clip((np.trace(R, axis1=1, axis2=2) - 1) / 2, -1.0, 1.0)))

@@ -10,7 +10,9 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from scipy.spatial.transform import Rotation
 
+from visuoteach.learn.features import unwrap_rotvec
 from visuoteach.learn.task import PrimitiveModel, TaskModel
 
 __all__ = ["plot_primitive", "plot_task"]
@@ -20,27 +22,37 @@ _COLOURS = ("tab:red", "tab:green", "tab:blue")
 
 
 def plot_primitive(prim: PrimitiveModel, path: str | Path, *, n_sigma: float = 2.0) -> Path:
-    """One PNG: a column per tool; rows: position (mm), rotation vector (deg, display only), speed ratio.
+    """One PNG: a column per tool; rows: position (mm), rotation (deg, display only), speed ratio.
 
     Demonstrations are thin lines (DTW-aligned phase), the GMR mean a thick line, the tube the mean
-    +- ``n_sigma`` standard deviations of each coordinate.
+    +- ``n_sigma`` standard deviations of each coordinate. The rotation is drawn as the rotation vector
+    from the mean's start, unwrapped along the phase (:func:`~visuoteach.learn.features.unwrap_rotvec`: a
+    turn past 180 degrees goes on rising), its tube the standard deviation about the chart's reference.
     """
     tools = list(prim.streams)
     fig, axes = plt.subplots(3, len(tools), figsize=(4.2 * len(tools), 8.0), squeeze=False, sharex=True)
     for col, tool in enumerate(tools):
         st = prim.streams[tool]
         sd = np.sqrt(np.maximum(np.diagonal(st.cov, axis1=1, axis2=2), 0.0))
+        R_start = st.T[0, :3, :3]
+
+        def shown(T, R_start=R_start):
+            rv = Rotation.from_matrix(R_start.T @ T[:, :3, :3]).as_rotvec()
+            return np.column_stack([T[:, :3, 3], unwrap_rotvec(rv)])
+
+        demos = [(s_i, shown(st.chart.to_poses(x_i, s_i))) for s_i, x_i in st.demos]
+        mean = shown(st.T)
         for row, (sl, scale, unit) in enumerate(((slice(0, 3), 1e3, "mm"), (slice(3, 6), np.degrees(1.0), "deg"))):
             ax = axes[row, col]
             for j, c in zip(range(sl.start, sl.stop), _COLOURS, strict=True):
-                for s_i, x_i in st.demos:
+                for s_i, x_i in demos:
                     ax.plot(s_i, x_i[:, j] * scale, color=c, lw=0.5, alpha=0.35)
-                m = st.mean[:, j] * scale
+                m = mean[:, j] * scale
                 ax.fill_between(
                     st.s, m - n_sigma * sd[:, j] * scale, m + n_sigma * sd[:, j] * scale, color=c, alpha=0.2
                 )
                 ax.plot(st.s, m, color=c, lw=2.0, label=("" if row == 0 else "r") + _AXES[j - sl.start])
-            what = "position" if row == 0 else "rotation vector about R0"
+            what = "position" if row == 0 else "rotation from the start"
             ax.set_ylabel(f"{what} ({unit})")
             ax.legend(loc="best", fontsize=7)
         title = f"{tool}: {st.subject} in {st.frame}" + (" (static)" if st.static else f", K={st.k}")

@@ -8,28 +8,35 @@
    a tool is static in a primitive when it is static in every demonstration;
 3. per primitive, align the demonstrations to a reference one by multi-dimensional DTW over all moving
    tools at once (they move together, so they share one time warp), phase in [0, 1]
-   (:mod:`visuoteach.learn.align`);
-4. per primitive and tool, fit a GMM over ``[s, x, y, z, rx, ry, rz]`` (position in metres, rotation
-   vector in the tangent space about the mean rotation, :mod:`visuoteach.learn.features`), K by grouped
-   5-fold cross-validation (:mod:`visuoteach.learn.gmm`); a static tool gets one component;
+   (:mod:`visuoteach.learn.align`), on positions and rotation matrices (no chart to wrap);
+4. per primitive and tool, a GMM over ``[s, x, y, z, rx, ry, rz]`` (position in metres, rotation
+   vector in radians, :mod:`visuoteach.learn.features`): about the mean rotation when every rotation of
+   the stream stays within 90 degrees of it, else about a reference rotation along the phase, the chordal
+   mean of the aligned demonstrations' rotations (:class:`~visuoteach.learn.features.ReferenceChart`:
+   small residuals however far the primitive turns, where the fixed chart wraps past 180 degrees); K by
+   grouped 5-fold cross-validation (:mod:`visuoteach.learn.gmm`); a static tool gets one component;
 5. GMR gives the reference mean and 6x6 covariance at ``n_reference`` uniform phases
    (:mod:`visuoteach.learn.gmr`), and the covariances the speed schedule (:mod:`visuoteach.learn.schedule`).
 
-File (JSON, ``schema`` ``"visuoteach.task_model"``, ``version`` 1; all arrays as nested lists, SI
+File (JSON, ``schema`` ``"visuoteach.task_model"``, ``version`` 2; all arrays as nested lists, SI
 units)::
 
     {schema, version, task, tools, object, task_frame, thresholds{...}, sources[...],
      primitives: [{index, label, states{tool: open|closed}, holder, demo_duration_s,
                    schedule{s, ratio, ratio_smooth, tau_s, demo_duration_s}   (lock-step),
-                   streams: {tool: {tool, subject, frame, static, T_tool_subject (4x4), R0 (3x3),
+                   streams: {tool: {tool, subject, frame, static, T_tool_subject (4x4),
+                                    chart{s (m), R (m x 3 x 3)}  or  chart{R0 (3x3)},
                                     schedule{...} (the tool's own),
                                     gmm{weights (K), means (K x 7), covariances (K x 7 x 7)},
                                     cv{k, k_values, scores, n_folds},
                                     reference{s (n), mean (n x 6), cov (n x 6 x 6)},
                                     demos[{s (n_i), x (n_i x 6)}]}}}]}
 
-The feature covariance ``cov`` is in the chart's coordinates: position in the frame ``frame`` (m) and
-rotation vector ``log(R0^T R)`` (rad).
+The features ``x`` (and ``demos[].x``, ``gmm.means[:, 1:]``) and the covariance ``cov`` are in the
+chart's coordinates: position in the frame ``frame`` (m) and rotation vector ``r`` (rad) with
+``R = R_c(s) exp(r)``, ``R_c(s)`` the chart's reference rotation at the phase (slerp between the knots
+``chart.s``, ``chart.R``), or the fixed ``R0`` of a ``chart{R0}``. Version 1 files (a fixed ``R0`` per
+stream, at the stream's top level) still load, as fixed charts; files are written as version 2.
 """
 
 from __future__ import annotations
@@ -50,23 +57,27 @@ from visuoteach.demo.segment import PrimitiveMismatchError, check_sequences, seg
 from visuoteach.errors import DataNotFoundError, InvalidInputError
 from visuoteach.geometry import se3
 from visuoteach.learn.align import align
-from visuoteach.learn.features import TangentChart
+from visuoteach.learn.features import ReferenceChart, TangentChart, alignment_features
 from visuoteach.learn.gmm import GMM, fit_gmm
 from visuoteach.learn.gmr import GMR
 from visuoteach.learn.schedule import DEFAULT_THRESHOLDS, SpeedSchedule, SpeedThresholds, speed_schedule, spread
 
 __all__ = [
+    "READABLE_VERSIONS",
     "SCHEMA_NAME",
     "SCHEMA_VERSION",
     "PrimitiveModel",
     "StreamModel",
     "TaskModel",
     "TimedReference",
+    "alignment_series",
     "fit_task",
 ]
 
 SCHEMA_NAME = "visuoteach.task_model"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+#: Versions :meth:`TaskModel.load` reads.
+READABLE_VERSIONS = (1, 2)
 
 
 @dataclass(frozen=True)
@@ -82,7 +93,8 @@ class TimedReference:
     T : ndarray, shape (m, 4, 4)
         Reference pose ``T_frame_subject`` (``frame`` and ``subject`` of the stream).
     cov : ndarray, shape (m, 6, 6)
-        GMR covariance in the chart's coordinates (position m, rotation vector rad).
+        GMR covariance in the chart's coordinates (position m, rotation vector rad about the chart's
+        reference rotation at the phase).
     ratio : ndarray, shape (m,)
         Smoothed sampling-rate ratio at each time.
     """
@@ -108,8 +120,9 @@ class StreamModel:
     T_tool_subject : ndarray, shape (4, 4)
         Grasp: the subject's pose in the tool frame (identity when the subject is the tool); the mean
         over the demonstrations.
-    chart : TangentChart
-        Feature chart (mean rotation ``R0``).
+    chart : ReferenceChart or TangentChart
+        Feature chart: a reference rotation along the phase (models fitted now), or one fixed rotation
+        (models read from version 1 files).
     gmm : GMM
         Over ``[s, x, y, z, rx, ry, rz]``.
     k, cv_k_values, cv_scores, cv_folds
@@ -129,7 +142,7 @@ class StreamModel:
     frame: str
     static: bool
     T_tool_subject: NDArray[np.float64]
-    chart: TangentChart
+    chart: ReferenceChart | TangentChart
     gmm: GMM
     k: int
     cv_k_values: NDArray[np.int64]
@@ -149,7 +162,7 @@ class StreamModel:
     @property
     def T(self) -> NDArray[np.float64]:
         """Reference poses ``T_frame_subject`` at :attr:`s`, shape ``(n, 4, 4)``."""
-        return self.chart.to_poses(self.mean)
+        return self.chart.to_poses(self.mean, self.s)
 
     @property
     def T_frame_tool(self) -> NDArray[np.float64]:
@@ -158,8 +171,9 @@ class StreamModel:
 
     def at(self, s: NDArray[np.float64] | float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Reference poses ``(m, 4, 4)`` and covariances ``(m, 6, 6)`` at phases ``s`` (by GMR)."""
-        mean, cov = self.gmr.predict(np.clip(np.atleast_1d(s), 0.0, 1.0))
-        return self.chart.to_poses(mean), cov
+        s = np.clip(np.atleast_1d(np.asarray(s, dtype=float)), 0.0, 1.0)
+        mean, cov = self.gmr.predict(s)
+        return self.chart.to_poses(mean, s), cov
 
 
 @dataclass(frozen=True)
@@ -235,8 +249,10 @@ class TaskModel:
             raise InvalidInputError(f"task model {path}: not JSON ({exc})") from exc
         if not isinstance(d, dict) or d.get("schema") != SCHEMA_NAME:
             raise InvalidInputError(f"task model {path}: not a {SCHEMA_NAME} file")
-        if d.get("version") != SCHEMA_VERSION:
-            raise InvalidInputError(f"task model {path}: version {d.get('version')}, this code reads {SCHEMA_VERSION}")
+        if d.get("version") not in READABLE_VERSIONS:
+            raise InvalidInputError(
+                f"task model {path}: version {d.get('version')}, this code reads versions {list(READABLE_VERSIONS)}"
+            )
         try:
             return _from_json(d)
         except (KeyError, TypeError, ValueError) as exc:
@@ -254,6 +270,8 @@ def fit_task(
     reg_covar: float = 1e-2,
     k_patience: int | None = 3,
     n_reference: int = 200,
+    chart_knots: int = 21,
+    fixed_chart_max_rad: float | None = float(np.pi / 2),
     thresholds: SpeedThresholds = DEFAULT_THRESHOLDS,
     transition: float = 0.05,
     static_translation_m: float = 0.002,
@@ -273,6 +291,17 @@ def fit_task(
         scan in half the time); None scans every K.
     n_reference : int
         Uniform phases at which the reference is stored.
+    chart_knots : int
+        Knots of each stream's reference rotation (:meth:`ReferenceChart.from_aligned`); a primitive may
+        turn by up to about 160 degrees between two knots (the default allows 3200 degrees).
+    fixed_chart_max_rad : float or None
+        A stream whose rotations all stay within this angle of their mean is learnt in the fixed chart
+        about that mean (:class:`~visuoteach.learn.features.TangentChart`, valid to pi; the default
+        leaves it a margin of 90 degrees), any other in the reference chart along the phase; None: every
+        stream in the reference chart. (The fixed chart is kept where it is valid because cross-validation
+        picks K partly on the rotation's trend, which the reference chart takes out of the features: on
+        RoboTasks ``openbox`` the reference chart chose K = 4 instead of 5, and the mean's end left the
+        demonstrations' spread by 3.6 mm.)
     thresholds, transition
         Speed schedule (:func:`~visuoteach.learn.schedule.speed_schedule`).
     static_translation_m, static_rotation_rad
@@ -287,6 +316,15 @@ def fit_task(
     PrimitiveMismatchError
         Demonstrations whose primitive sequences differ (every one reported, with times).
     """
+
+    def _chart(T, ph):
+        fixed = TangentChart.about_mean(np.concatenate(T))
+        if fixed_chart_max_rad is not None:
+            R = np.concatenate(T)[:, :3, :3]
+            if se3.rotation_angle(se3.make(R), se3.make(fixed.R0)).max() <= fixed_chart_max_rad:
+                return fixed
+        return ReferenceChart.from_aligned(ph, T, chart_knots)
+
     demos = list(demos)
     if len(demos) < 2:
         src = demos[0].source if demos else "(none)"
@@ -316,10 +354,13 @@ def fit_task(
             r if all(r[t].static == static[t] for t in tools) else object_centric(d, s[p], g[p], static=static)
             for r, d, s, g in zip(raw, demos, segs, grs, strict=True)
         ]
-        charts = {tool: TangentChart.about_mean(np.concatenate([st[tool].T for st in streams])) for tool in tools}
-        feats = [{tool: charts[tool].to_features(st[tool].T) for tool in tools} for st in streams]
         moving = [tool for tool in tools if not static[tool]]
-        phases = _phases(streams, feats, moving or list(tools))
+        phases = _phases(streams, moving or list(tools))
+        charts = {tool: _chart([st[tool].T for st in streams], [ph[tool] for ph in phases]) for tool in tools}
+        feats = [
+            {tool: charts[tool].to_features(st[tool].T, ph[tool]) for tool in tools}
+            for st, ph in zip(streams, phases, strict=True)
+        ]
         models: dict[str, StreamModel] = {}
         for tool in tools:
             X = np.concatenate([np.column_stack([ph[tool], f[tool]]) for ph, f in zip(phases, feats, strict=True)])
@@ -384,18 +425,27 @@ def fit_task(
     )
 
 
-def _phases(streams, feats, moving: list[str]) -> list[dict[str, NDArray[np.float64]]]:
+def alignment_series(streams, moving: Sequence[str]) -> tuple[NDArray[np.float64], list[tuple[int, int, float]]]:
+    """The series DTW aligns a demonstration's primitive on: per sample of the first moving tool, every
+    moving tool's position and rotation matrix (:func:`~visuoteach.learn.features.alignment_features`,
+    the others interpolated to its times), ``(n, 12 * len(moving))``, and the blocks to standardise
+    together (each rotation matrix weighs as much as three standardised dimensions)."""
+    base = moving[0]
+    tb = streams[base].times
+    cols = []
+    for tool in moving:
+        f = alignment_features(streams[tool].T)
+        if tool != base:
+            f = np.column_stack([np.interp(tb, streams[tool].times, f[:, j]) for j in range(f.shape[1])])
+        cols.append(f)
+    return np.hstack(cols), [(12 * i + 3, 12 * i + 12, 3.0) for i in range(len(moving))]
+
+
+def _phases(streams, moving: list[str]) -> list[dict[str, NDArray[np.float64]]]:
     """DTW phases of every tool's samples, the warp computed jointly over the moving tools."""
     base = moving[0]
-    series = []
-    for st, f in zip(streams, feats, strict=True):
-        tb = st[base].times
-        cols = [f[base]]
-        for tool in moving[1:]:
-            tt = st[tool].times
-            cols.append(np.column_stack([np.interp(tb, tt, f[tool][:, j]) for j in range(6)]))
-        series.append(np.hstack(cols))
-    al = align(series)
+    series = [alignment_series(st, moving)[0] for st in streams]
+    al = align(series, blocks=alignment_series(streams[0], moving)[1])
     out = []
     for st, ph in zip(streams, al.phases, strict=True):
         tb = st[base].times
@@ -421,7 +471,7 @@ def _to_json(m: TaskModel) -> dict[str, Any]:
                 "frame": st.frame,
                 "static": st.static,
                 "T_tool_subject": _a(st.T_tool_subject),
-                "R0": _a(st.chart.R0),
+                "chart": _chart_json(st.chart),
                 "gmm": {
                     "weights": _a(st.gmm.weights),
                     "means": _a(st.gmm.means),
@@ -462,6 +512,21 @@ def _to_json(m: TaskModel) -> dict[str, Any]:
     }
 
 
+def _chart_json(chart: ReferenceChart | TangentChart) -> dict[str, Any]:
+    if isinstance(chart, TangentChart):
+        return {"R0": _a(chart.R0)}
+    return {"s": _a(chart.s), "R": _a(chart.R)}
+
+
+def _chart_from(st: dict[str, Any]) -> ReferenceChart | TangentChart:
+    if "chart" not in st:  # version 1: one fixed rotation per stream
+        return TangentChart(np.asarray(st["R0"], dtype=float))
+    c = st["chart"]
+    if "R0" in c:
+        return TangentChart(np.asarray(c["R0"], dtype=float))
+    return ReferenceChart(np.asarray(c["s"], dtype=float), np.asarray(c["R"], dtype=float))
+
+
 def _sched_json(sc: SpeedSchedule) -> dict[str, Any]:
     return {
         "s": _a(sc.s),
@@ -496,7 +561,7 @@ def _from_json(d: dict[str, Any]) -> TaskModel:
                 frame=st["frame"],
                 static=bool(st["static"]),
                 T_tool_subject=f(st["T_tool_subject"], dtype=float),
-                chart=TangentChart(f(st["R0"], dtype=float)),
+                chart=_chart_from(st),
                 gmm=GMM(f(g["weights"], dtype=float), f(g["means"], dtype=float), f(g["covariances"], dtype=float)),
                 k=int(st["cv"]["k"]),
                 cv_k_values=f(st["cv"]["k_values"], dtype=int),
