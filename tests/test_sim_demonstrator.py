@@ -1,14 +1,16 @@
-"""The simulated demonstrator: Table I cycles, variability where the paper says, tremor, seeded runs."""
+"""The simulated demonstrator: Table I cycles, variability where the paper says, tremor, hands that unwind,
+seeded runs."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from visuoteach.demo.events import holder_timeline
 from visuoteach.errors import InvalidInputError
 from visuoteach.geometry import se3
-from visuoteach.sim.demonstrator import DemonstratorConfig, demonstrate, presenting_mandrel_poses
+from visuoteach.sim.demonstrator import DemonstratorConfig, demonstrate, presenting_mandrel_poses, roll_rad
 from visuoteach.vision.sewing import load_sewing_objects
 
 DESIGN, NEEDLE = load_sewing_objects()
@@ -221,3 +223,24 @@ def test_bad_inputs():
         DemonstratorConfig(insert_s=0.0)
     with pytest.raises(InvalidInputError, match="via_m"):
         DemonstratorConfig(via_m=-0.001)
+
+
+def test_hands_unwind_so_stitches_repeat_without_winding_up(demo):
+    """Each driver's roll about its shaft over a stitch is near zero (the insert and the pull-through turn
+    them by 160-200 degrees; the way back undoes it rather than going on round), over five stitches too."""
+    for tool, T in demo.tool_poses.items():
+        for i in range(N_CYCLES):
+            t0, t1 = demo.cycle_window(i)
+            Tc = T[(demo.times >= t0) & (demo.times <= t1)]
+            assert abs(roll_rad(Tc)) < np.radians(15.0), (tool, i, np.degrees(roll_rad(Tc)))
+            steps = np.swapaxes(Tc[:-1, :3, :3], 1, 2) @ Tc[1:, :3, :3]
+            cum = np.cumsum(np.arctan2(steps[:, 1, 0], steps[:, 0, 0]))  # roll about z, step by step
+            assert np.radians(120.0) < np.ptp(cum) < np.radians(230.0), (tool, i)  # well inside joint 7's 350
+        assert abs(roll_rad(T)) < np.radians(20.0), tool
+
+
+def test_roll_rad_counts_whole_turns():
+    T = se3.make(Rotation.from_rotvec(np.outer(np.linspace(0.0, 3 * np.pi, 300), [0.0, 0.0, 1.0])).as_matrix())
+    assert roll_rad(T) == pytest.approx(3 * np.pi)
+    assert roll_rad(T[::-1]) == pytest.approx(-3 * np.pi)
+    assert roll_rad(T[:1]) == 0.0

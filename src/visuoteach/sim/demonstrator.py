@@ -45,6 +45,11 @@ The person
   hand's tremor ramps in after it lets go, so poses stay continuous.
 - Between stitches the needle and the free hand go around the mandrel's axis (the pairs may sit anywhere
   on it, the mandrel turned or not), never through it.
+- Free hands unwind: a hand that let go of the needle after turning it along its circle (A after the
+  insert, B after the pull-through and the lift) goes back the way round, short or long, that brings its
+  roll about the shaft nearest to where the demonstration began (:func:`roll_rad`), and so does A's
+  carry to the next start; the roll of each hand over a stitch is then near zero and stitches repeat
+  without the wrist winding up (the needle itself turns on by a whole turn per stitch: it changes hands).
 - Timing: every segment's duration is scaled by a log-normal factor (``timing_sigma``).
 - Grasps: A holds the needle at an arc angle and tilt about the wire that differ per cycle
   (``grasp_angle_sigma_rad``, ``grasp_tilt_sigma_rad``); the grasp actually recorded is the relative pose
@@ -78,6 +83,7 @@ __all__ = [
     "SimulatedDemonstration",
     "demonstrate",
     "presenting_mandrel_poses",
+    "roll_rad",
 ]
 
 DRIVER_A, DRIVER_B = "driver_a", "driver_b"
@@ -357,35 +363,42 @@ class _Track:
     def hold(self, t0: float, t1: float, T: NDArray[np.float64]) -> None:
         self.T[self.idx(t0, t1)] = T
 
-    def move(self, t0, t1, T0, T1, dev=None, shape: str = "mid") -> None:
+    def move(self, t0, t1, T0, T1, dev=None, shape: str = "mid", turns: int = 0) -> None:
+        self.T[self.idx(t0, t1)] = self.move_path(t0, t1, T0, T1, dev, shape, turns)
+
+    def move_path(self, t0, t1, T0, T1, dev=None, shape: str = "mid", turns: int = 0) -> NDArray[np.float64]:
+        """The poses of :meth:`move` at its samples (``turns``: :func:`_interpolate`), not stored."""
         i = self.idx(t0, t1)
         tau = (self.times[i] - t0) / (t1 - t0)
-        T = se3.interpolate(T0, T1, _minjerk(tau))
+        T = _interpolate(T0, T1, _minjerk(tau), turns)
         if dev is None:
-            self.T[i] = T
-            return
+            return T
         b = _bump(tau, shape)[:, None]
-        self.T[i] = _perturb(T, b * dev[0], b * dev[1])
+        return _perturb(T, b * dev[0], b * dev[1])
 
-    def around(self, t0, t1, M_track, M0, M1, T0, T1, turn_rad: float, dev, shape: str = "mid") -> None:
+    def around(self, t0, t1, M_track, M0, M1, T0, T1, turn_rad: float, dev, shape: str = "mid", turns: int = 0):
         """A move between poses given in the world that winds ``turn_rad`` about the mandrel's axis.
 
         ``T0`` is taken relative to the mandrel pose ``M0`` and ``T1`` to ``M1``; the relative pose is
         interpolated after turning ``T1`` back by ``turn_rad`` about the axis (so both ends sit at the same
         angle around it), then turned by ``s * turn_rad`` and carried by the mandrel's own motion
         (``M_track``, already filled). The path keeps its distance from the axis: it goes around the
-        mandrel, never through it.
+        mandrel, never through it. ``turns``: the relative rotation's way round (:func:`_interpolate`).
         """
+        self.T[self.idx(t0, t1)] = self.around_path(t0, t1, M_track, M0, M1, T0, T1, turn_rad, dev, shape, turns)
+
+    def around_path(self, t0, t1, M_track, M0, M1, T0, T1, turn_rad, dev, shape="mid", turns=0) -> NDArray[np.float64]:
+        """The poses of :meth:`around` at its samples, not stored."""
         i = self.idx(t0, t1)
         tau = (self.times[i] - t0) / (t1 - t0)
         s = _minjerk(tau)
         X0 = se3.inv(M0) @ T0
         X1 = se3.from_rotvec([0.0, 0.0, -turn_rad]) @ se3.inv(M1) @ T1
-        X = se3.interpolate(X0, X1, s)
+        X = _interpolate(X0, X1, s, turns)
         X = se3.from_rotvec(np.outer(s * turn_rad, [0.0, 0.0, 1.0])) @ X
         T = M_track[i] @ X
         b = _bump(tau, shape)[:, None]
-        self.T[i] = _perturb(T, b * dev[0], b * dev[1])
+        return _perturb(T, b * dev[0], b * dev[1])
 
     def arc(self, t0, t1, T_world_stitch, geo: StitchGeometry, phi0: float, phi1: float, dev) -> None:
         """The needle turning on its circle from drive angle ``phi0`` to ``phi1`` (minimum jerk)."""
@@ -394,6 +407,37 @@ class _Track:
         T = T_world_stitch @ geo.T_stitch_needle(phi0 + (phi1 - phi0) * _minjerk(tau))
         b = _bump(tau)[:, None]
         self.T[i] = _perturb(T, b * dev[0], b * dev[1])
+
+
+def _interpolate(T0, T1, s, turns: int = 0) -> NDArray[np.float64]:
+    """:func:`se3.interpolate` (slerp + lerp) the short way round (``turns`` 0), or with ``turns`` whole
+    turns added to the relative rotation about its own axis: -1 is the long way round, backwards."""
+    if turns == 0:
+        return se3.interpolate(T0, T1, s)
+    dR = Rotation.from_matrix(T0[:3, :3].T @ T1[:3, :3]).as_rotvec()
+    angle = np.linalg.norm(dR)
+    axis = dR / angle if angle > 1e-12 else np.array([0.0, 0.0, 1.0])
+    dR = dR + 2.0 * np.pi * turns * axis
+    s = np.atleast_1d(np.asarray(s, dtype=float))
+    R = T0[:3, :3] @ Rotation.from_rotvec(s[:, None] * dR).as_matrix()
+    return se3.make(R, (1.0 - s)[:, None] * T0[:3, 3] + s[:, None] * T1[:3, 3])
+
+
+def roll_rad(T: NDArray[np.float64]) -> float:
+    """A hand's net roll about its own ``z`` (a driver's shaft) along a pose path ``(n, 4, 4)`` (rad): the
+    sum of the consecutive relative rotations' components about ``z``."""
+    T = np.asarray(T, dtype=float)
+    if len(T) < 2:
+        return 0.0
+    dR = np.swapaxes(T[:-1, :3, :3], 1, 2) @ T[1:, :3, :3]
+    return float(np.sum(Rotation.from_matrix(dR).as_rotvec()[:, 2]))
+
+
+def _unwinding(rolled_rad: float, paths) -> int:
+    """Of the candidate paths ``{turns: poses}`` of a free move, the one whose roll brings the hand's
+    ``rolled_rad`` (its roll since the demonstration began) nearest back to zero: a person unwinds the
+    wrist on the way back rather than turning it on by another turn each stitch."""
+    return min(paths, key=lambda k: (abs(rolled_rad + roll_rad(paths[k])), abs(k)))
 
 
 def _band_noise(rng, n, rate_hz, band_hz, channels):
@@ -605,8 +649,9 @@ def demonstrate(
         mandrel.move(g, t_ret, M[i], M[nxt])
         mandrel.hold(t_ret, end if i < n_cycles - 1 else np.inf, M[nxt])
         turn = float(np.angle(np.exp(1j * (pair_angle[nxt] - pair_angle[i]))))
-        dev = person.vec_above(cfg.via_m, cfg.via_rad, up)
-        needle_nom.around(g, t_ret, mandrel.T, M[i], M[nxt], N_hand, N_start_next, turn, dev)
+        dev_carry = person.vec_above(cfg.via_m, cfg.via_rad, up)
+        carry = (g, t_ret, mandrel.T, M[i], M[nxt], N_hand, N_start_next, turn, dev_carry)
+        needle_nom.around(*carry)  # the short way round; A may unwind instead (below, once A's roll is known)
         needle_nom.hold(t_ret, end if i < n_cycles - 1 else np.inf, N_start_next)
         B_rest_next = person.noisy(
             W_stitch[nxt]
@@ -641,7 +686,11 @@ def demonstrate(
         A_back = in_stitch(i, [0.0, 0.0, 0.010]) @ A_rel @ se3.make(None, [0, 0, -cfg.pregrasp_back_m])
         t_wd = d_ + du["withdraw"]
         free[DRIVER_A].move(d_, t_wd, A_rel, A_back, person.vec(0.2 * cfg.via_m, 0.2 * cfg.via_rad))
-        free[DRIVER_A].move(t_wd, t_carry, A_back, A_pre, person.vec_above(cfg.via_m, cfg.via_rad, up), "early")
+        # A's way back to the re-grasp unwinds the roll the insert gave it.
+        dev = person.vec_above(cfg.via_m, cfg.via_rad, up)
+        rolled = roll_rad(np.concatenate([T_A[:jd], free[DRIVER_A].T[free[DRIVER_A].idx(d_, t_wd)]]))
+        paths = {k: free[DRIVER_A].move_path(t_wd, t_carry, A_back, A_pre, dev, "early", k) for k in (-1, 0, 1)}
+        free[DRIVER_A].T[free[DRIVER_A].idx(t_wd, t_carry)] = paths[_unwinding(rolled, paths)]
         t_af = t_carry + 0.15 * du["a_final"]
         free[DRIVER_A].hold(t_carry, t_af, A_pre)
         free[DRIVER_A].move(t_af, f, A_pre, A_grasp, person.vec(0.1 * cfg.via_m, 0.1 * cfg.via_rad))
@@ -667,9 +716,16 @@ def demonstrate(
         t_br = g + 0.8 * du["ret"]
         jb = min(int(np.searchsorted(times, t_br)), n - 1)
         dev = person.vec_above(cfg.via_m, cfg.via_rad, up)
-        free[DRIVER_B].around(g, t_br, mandrel.T, M[i], mandrel.T[jb], B_open, B_rest_next, turn, dev, "late")
+        # B's retreat unwinds the roll the pull-through gave it (the short way round would turn it on by
+        # nearly a whole turn per stitch); so does A's carry to the next start, should it need to.
+        retreat = (g, t_br, mandrel.T, M[i], mandrel.T[jb], B_open, B_rest_next, turn, dev, "late")
+        paths = {k: free[DRIVER_B].around_path(*retreat, turns=k) for k in (-1, 0, 1)}
+        free[DRIVER_B].T[free[DRIVER_B].idx(g, t_br)] = paths[_unwinding(roll_rad(T_B[:jg]), paths)]
         free[DRIVER_B].hold(t_br, np.inf, B_rest_next)
         G_a_cur = G_a_re[i]
+        paths = {k: needle_nom.around_path(*carry, turns=k) for k in (-1, 0, 1)}
+        k = _unwinding(roll_rad(T_A[:jg]), {k: p @ se3.inv(G_a_cur) for k, p in paths.items()})
+        needle_nom.T[needle_nom.idx(g, t_ret)] = paths[k]
         t_stop = end if i < n_cycles - 1 else np.inf
         idx = needle_nom.idx(times[jg], t_stop)
         T_N[idx] = actual_needle(idx)
