@@ -43,8 +43,20 @@ def _log(R: NDArray[np.float64]) -> NDArray[np.float64]:
     return Rotation.from_matrix(R.reshape(-1, 3, 3)).as_rotvec().reshape(*R.shape[:-2], 3)
 
 
+_EYE = np.eye(3)
+
+
 def _exp(r: NDArray[np.float64]) -> NDArray[np.float64]:
-    return Rotation.from_rotvec(r.reshape(-1, 3)).as_matrix().reshape(*r.shape[:-1], 3, 3)
+    """Rotation matrices ``(..., 3, 3)`` of rotation vectors ``(..., 3)`` (Rodrigues; numpy, no per-call
+    object overhead: the reference is queried one phase at a time in loops)."""
+    r = np.asarray(r, dtype=float)
+    th = np.sqrt(np.sum(r * r, axis=-1))[..., None, None]
+    a = np.sinc(th / np.pi)  # sin(th) / th
+    b = 0.5 * np.sinc(th / (2.0 * np.pi)) ** 2  # (1 - cos(th)) / th^2
+    x, y, z = r[..., 0], r[..., 1], r[..., 2]
+    o = np.zeros_like(x)
+    K = np.stack([o, -z, y, z, o, -x, -y, x, o], axis=-1).reshape(*r.shape[:-1], 3, 3)
+    return _EYE + a * K + b * (K @ K)
 
 
 @dataclass(frozen=True)
@@ -113,14 +125,19 @@ class ReferenceChart:
         return np.linalg.norm(_log(np.swapaxes(R[:-1], 1, 2) @ R[1:]), axis=-1)
 
     @cached_property
-    def _slerp(self) -> Slerp:
-        return Slerp(np.asarray(self.s, dtype=float), Rotation.from_matrix(np.asarray(self.R, dtype=float)))
+    def _segments(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """Knots, knot rotations and each segment's rotation vector (body frame), for slerp."""
+        s, R = np.asarray(self.s, dtype=float), np.asarray(self.R, dtype=float)
+        return s, R, _log(np.swapaxes(R[:-1], 1, 2) @ R[1:])
 
     def R_at(self, s: ArrayLike) -> NDArray[np.float64]:
-        """The reference rotation at phases ``s`` ``(...)``, shape ``(..., 3, 3)``."""
+        """The reference rotation at phases ``s`` ``(...)``, shape ``(..., 3, 3)`` (slerp between knots)."""
+        knots, R, v = self._segments
         s = np.asarray(s, dtype=float)
-        q = np.clip(s.reshape(-1), self.s[0], self.s[-1])
-        return self._slerp(q).as_matrix().reshape(*s.shape, 3, 3)
+        q = np.clip(s.reshape(-1), knots[0], knots[-1])
+        k = np.clip(np.searchsorted(knots, q, side="right") - 1, 0, len(knots) - 2)
+        f = (q - knots[k]) / (knots[k + 1] - knots[k])
+        return (R[k] @ _exp(f[:, None] * v[k])).reshape(*s.shape, 3, 3)
 
     def to_features(self, T: NDArray[np.float64], s: ArrayLike) -> NDArray[np.float64]:
         """Poses ``(..., 4, 4)`` at phases ``s`` ``(...)`` to features ``(..., 6)``."""
