@@ -13,6 +13,7 @@ from visuoteach.demo.synthetic import T_B_NEEDLE, sewing_demos
 from visuoteach.errors import InvalidInputError
 from visuoteach.geometry import se3
 from visuoteach.learn import ReferenceChart, TangentChart, TaskModel, fit_task
+from visuoteach.learn.plot import display_coordinates, plot_primitive
 
 FAST = {"k_values": range(1, 5), "n_reference": 100}
 
@@ -193,6 +194,11 @@ def test_turns_past_pi_are_reproduced_without_a_wrap(rng, turn_deg, moving_axis)
         )
     )
     assert np.sum(steps) == pytest.approx(truth_path, rel=0.03)
+    # The primitive figure shows the whole turn, unwrapped from the start.
+    if not moving_axis:
+        shown = display_coordinates(st.T, st.T[0, :3, :3])
+        assert np.degrees(shown[-1, 5]) == pytest.approx(turn_deg, abs=5.0)
+        assert np.all(np.diff(shown[:, 5]) > -1e-3)
     # GMR between the stored phases too (within the chords between them).
     T_q, _ = st.at(np.array([0.123, 0.5, 0.877]))
     assert se3.rotation_angle(T_q, se3.resample(st.s, st.T, [0.123, 0.5, 0.877])).max() < 5e-3  # the chords
@@ -215,6 +221,7 @@ def test_reference_chart_through_pi_and_the_model_file(rng, tmp_path):
     assert se3.rotation_angle(T, se3.make(truth)).max() < 0.03
     model.save(tmp_path / "task.json")
     back = TaskModel.load(tmp_path / "task.json")
+    assert plot_primitive(back.primitives[0], tmp_path / "p.png").stat().st_size > 10_000
     np.testing.assert_allclose(back.primitives[0].streams["tool"].T, T, atol=1e-12)
     np.testing.assert_allclose(
         back.primitives[0].streams["tool"].at(0.3)[0], model.primitives[0].streams["tool"].at(0.3)[0], atol=1e-12

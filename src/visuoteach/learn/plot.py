@@ -15,10 +15,17 @@ from scipy.spatial.transform import Rotation
 from visuoteach.learn.features import unwrap_rotvec
 from visuoteach.learn.task import PrimitiveModel, TaskModel
 
-__all__ = ["plot_primitive", "plot_task"]
+__all__ = ["display_coordinates", "plot_primitive", "plot_task"]
 
 _AXES = ("x", "y", "z")
 _COLOURS = ("tab:red", "tab:green", "tab:blue")
+
+
+def display_coordinates(T: np.ndarray, R_start: np.ndarray) -> np.ndarray:
+    """Poses ``(n, 4, 4)`` along a path to ``(n, 6)`` for display: position (m) and the rotation vector from
+    ``R_start`` (rad), unwrapped along the path (a turn of 400 degrees reads 400, not 40)."""
+    rv = Rotation.from_matrix(R_start.T @ T[:, :3, :3]).as_rotvec()
+    return np.column_stack([T[:, :3, 3], unwrap_rotvec(rv)])
 
 
 def plot_primitive(prim: PrimitiveModel, path: str | Path, *, n_sigma: float = 2.0) -> Path:
@@ -35,13 +42,8 @@ def plot_primitive(prim: PrimitiveModel, path: str | Path, *, n_sigma: float = 2
         st = prim.streams[tool]
         sd = np.sqrt(np.maximum(np.diagonal(st.cov, axis1=1, axis2=2), 0.0))
         R_start = st.T[0, :3, :3]
-
-        def shown(T, R_start=R_start):
-            rv = Rotation.from_matrix(R_start.T @ T[:, :3, :3]).as_rotvec()
-            return np.column_stack([T[:, :3, 3], unwrap_rotvec(rv)])
-
-        demos = [(s_i, shown(st.chart.to_poses(x_i, s_i))) for s_i, x_i in st.demos]
-        mean = shown(st.T)
+        demos = [(s_i, display_coordinates(st.chart.to_poses(x_i, s_i), R_start)) for s_i, x_i in st.demos]
+        mean = display_coordinates(st.T, R_start)
         for row, (sl, scale, unit) in enumerate(((slice(0, 3), 1e3, "mm"), (slice(3, 6), np.degrees(1.0), "deg"))):
             ax = axes[row, col]
             for j, c in zip(range(sl.start, sl.stop), _COLOURS, strict=True):
