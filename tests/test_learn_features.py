@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 
 from visuoteach.errors import InvalidInputError
 from visuoteach.geometry import se3
-from visuoteach.learn.features import ReferenceChart, TangentChart, alignment_features, unwrap_rotvec
+from visuoteach.learn.features import ReferenceChart, TangentChart, alignment_features
 
 vec3 = st.tuples(*[st.floats(-1.0, 1.0)] * 3).map(np.array)
 
@@ -98,10 +98,3 @@ def test_alignment_features_are_continuous_through_any_turn():
     assert f.shape == (361, 12)
     assert np.abs(np.diff(f, axis=0)).max() < 0.02
     np.testing.assert_allclose(f[:, 3:].reshape(-1, 3, 3), T[:, :3, :3])
-
-
-def test_unwrap_rotvec_keeps_rising_past_pi():
-    angle = np.linspace(0.0, 3.5 * np.pi, 200)
-    rv = Rotation.from_rotvec(np.outer(angle, [0.0, 0.6, 0.8])).as_rotvec()
-    assert np.linalg.norm(rv, axis=1).max() <= np.pi + 1e-9
-    np.testing.assert_allclose(unwrap_rotvec(rv), np.outer(angle, [0.0, 0.6, 0.8]), atol=1e-9)

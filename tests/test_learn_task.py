@@ -194,11 +194,10 @@ def test_turns_past_pi_are_reproduced_without_a_wrap(rng, turn_deg, moving_axis)
         )
     )
     assert np.sum(steps) == pytest.approx(truth_path, rel=0.03)
-    # The primitive figure shows the whole turn, unwrapped from the start.
-    if not moving_axis:
-        shown = display_coordinates(st.T, st.T[0, :3, :3])
-        assert np.degrees(shown[-1, 5]) == pytest.approx(turn_deg, abs=5.0)
-        assert np.all(np.diff(shown[:, 5]) > -1e-3)
+    # The primitive figure shows the whole turn, rising steadily (about the moving axis too, mostly z).
+    shown = display_coordinates(st.T, st.T[0, :3, :3])
+    assert np.degrees(shown[-1, 5]) == pytest.approx(turn_deg, abs=5.0 if not moving_axis else 40.0)
+    assert np.all(np.diff(shown[:, 5]) > -1e-3)
     # GMR between the stored phases too (within the chords between them).
     T_q, _ = st.at(np.array([0.123, 0.5, 0.877]))
     assert se3.rotation_angle(T_q, se3.resample(st.s, st.T, [0.123, 0.5, 0.877])).max() < 5e-3  # the chords

@@ -36,7 +36,7 @@ from scipy.spatial.transform import Rotation, Slerp
 from visuoteach.errors import InvalidInputError
 from visuoteach.geometry import se3
 
-__all__ = ["ReferenceChart", "TangentChart", "alignment_features", "unwrap_rotvec"]
+__all__ = ["ReferenceChart", "TangentChart", "alignment_features"]
 
 
 def _log(R: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -216,21 +216,3 @@ def alignment_features(T: NDArray[np.float64]) -> NDArray[np.float64]:
     time warping (continuous over all of SO(3), no chart to leave)."""
     T = np.asarray(T, dtype=float)
     return np.concatenate([T[..., :3, 3], T[..., :3, :3].reshape(*T.shape[:-2], 9)], axis=-1)
-
-
-def unwrap_rotvec(r: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Rotation vectors ``(n, 3)`` of a continuous rotation made continuous themselves: each one replaced by
-    the equivalent vector ``r + 2 pi k r / |r|`` (integer ``k``) nearest to its predecessor's. For display:
-    the result may exceed pi in norm, where it is no longer a sound coordinate to average."""
-    r = np.array(r, dtype=float)
-    for i in range(1, len(r)):
-        n, n_prev = np.linalg.norm(r[i]), np.linalg.norm(r[i - 1])
-        if n >= 1e-12:
-            u = r[i] / n
-        elif n_prev >= 1e-12:
-            u = r[i - 1] / n_prev  # the identity: a whole number of turns about the previous axis
-        else:
-            continue
-        cand = r[i][None] + 2.0 * np.pi * np.arange(-3, 4)[:, None] * u[None]
-        r[i] = cand[np.argmin(np.linalg.norm(cand - r[i - 1], axis=1))]
-    return r

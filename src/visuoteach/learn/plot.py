@@ -12,7 +12,6 @@ import matplotlib.pyplot as plt
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from visuoteach.learn.features import unwrap_rotvec
 from visuoteach.learn.task import PrimitiveModel, TaskModel
 
 __all__ = ["display_coordinates", "plot_primitive", "plot_task"]
@@ -22,19 +21,23 @@ _COLOURS = ("tab:red", "tab:green", "tab:blue")
 
 
 def display_coordinates(T: np.ndarray, R_start: np.ndarray) -> np.ndarray:
-    """Poses ``(n, 4, 4)`` along a path to ``(n, 6)`` for display: position (m) and the rotation vector from
-    ``R_start`` (rad), unwrapped along the path (a turn of 400 degrees reads 400, not 40)."""
-    rv = Rotation.from_matrix(R_start.T @ T[:, :3, :3]).as_rotvec()
-    return np.column_stack([T[:, :3, 3], unwrap_rotvec(rv)])
+    """Poses ``(n, 4, 4)`` along a path to ``(n, 6)`` for display: position (m) and the rotation turned since
+    ``R_start`` (rad): the rotation vector from ``R_start`` to the first pose plus the sum of each step's
+    rotation vector about the moving frame's own axes (a turn of 400 degrees reads 400, not 40, and a
+    moving axis does not make it jump)."""
+    R = T[:, :3, :3]
+    first = Rotation.from_matrix(R_start.T @ R[0]).as_rotvec()
+    steps = Rotation.from_matrix(np.swapaxes(R[:-1], 1, 2) @ R[1:]).as_rotvec().reshape(-1, 3)
+    return np.column_stack([T[:, :3, 3], first + np.vstack([np.zeros(3), np.cumsum(steps, axis=0)])])
 
 
 def plot_primitive(prim: PrimitiveModel, path: str | Path, *, n_sigma: float = 2.0) -> Path:
     """One PNG: a column per tool; rows: position (mm), rotation (deg, display only), speed ratio.
 
     Demonstrations are thin lines (DTW-aligned phase), the GMR mean a thick line, the tube the mean
-    +- ``n_sigma`` standard deviations of each coordinate. The rotation is drawn as the rotation vector
-    from the mean's start, unwrapped along the phase (:func:`~visuoteach.learn.features.unwrap_rotvec`: a
-    turn past 180 degrees goes on rising), its tube the standard deviation about the chart's reference.
+    +- ``n_sigma`` standard deviations of each coordinate. The rotation is drawn as turned since the
+    mean's start (:func:`display_coordinates`: a turn past 180 degrees goes on rising), its tube the
+    standard deviation about the chart's reference.
     """
     tools = list(prim.streams)
     fig, axes = plt.subplots(3, len(tools), figsize=(4.2 * len(tools), 8.0), squeeze=False, sharex=True)
@@ -54,7 +57,7 @@ def plot_primitive(prim: PrimitiveModel, path: str | Path, *, n_sigma: float = 2
                     st.s, m - n_sigma * sd[:, j] * scale, m + n_sigma * sd[:, j] * scale, color=c, alpha=0.2
                 )
                 ax.plot(st.s, m, color=c, lw=2.0, label=("" if row == 0 else "r") + _AXES[j - sl.start])
-            what = "position" if row == 0 else "rotation from the start"
+            what = "position" if row == 0 else "rotation turned"
             ax.set_ylabel(f"{what} ({unit})")
             ax.legend(loc="best", fontsize=7)
         title = f"{tool}: {st.subject} in {st.frame}" + (" (static)" if st.static else f", K={st.k}")
