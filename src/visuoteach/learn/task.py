@@ -121,8 +121,9 @@ class StreamModel:
         Grasp: the subject's pose in the tool frame (identity when the subject is the tool); the mean
         over the demonstrations.
     chart : ReferenceChart or TangentChart
-        Feature chart: a reference rotation along the phase (models fitted now), or one fixed rotation
-        (models read from version 1 files).
+        Feature chart: one fixed rotation, the mean (a stream whose rotations stay within
+        ``fixed_chart_max_rad`` of it, and every stream of a version 1 file), or a reference rotation
+        along the phase (a stream that turns further, :func:`fit_task`).
     gmm : GMM
         Over ``[s, x, y, z, rx, ry, rz]``.
     k, cv_k_values, cv_scores, cv_folds
