@@ -1,7 +1,7 @@
 """Orientation charts: the reference chart along the phase against the fixed chart about the mean.
 
-Run: ``PYTHONPATH=src python benchmarks/learn.py [--quick]``. Prints medians and ratios measured in the
-same process, and the accuracy figures behind them.
+Run: ``PYTHONPATH=src python benchmarks/learn.py [--quick] [--model task.json]``. Prints medians and ratios
+measured in the same process, and the accuracy figures behind them.
 
 1. Five demonstrations of one tool turning 400 degrees about z (each with its own timing, an offset and
    noise): ``fit_task`` in the reference chart (the default for a stream that leaves 90 degrees of its
@@ -10,6 +10,12 @@ same process, and the accuracy figures behind them.
 2. One query of a stream's reference at a phase, ``StreamModel.at(s)`` (GMR mean and covariance, then the
    pose): reference chart against fixed chart.
 3. Chart maps alone, 200 poses: ``ReferenceChart.to_features`` / ``to_poses`` against ``TangentChart``'s.
+4. Task 2: how far the learnt reference rolls each driver's flange about its axis (the iiwa's joint 7 has
+   350 degrees), from five demonstrations by the simulated person (one stitch each, pair 0, tracked
+   perfectly at 30 Hz; ``--model``: from a task model file instead, e.g. the ``task.json`` of
+   ``visuoteach experiment sewing``): as ``experiments.sewing.flange_roll_range`` computes it (one nominal
+   grasp for every primitive) and with each primitive's learnt grasp (B holds the needle at another arc
+   angle than A); and the person's own roll per stitch.
 """
 
 from __future__ import annotations
@@ -62,7 +68,69 @@ def _aligned_mean(stream) -> np.ndarray:
     return np.stack([se3.mean(np.stack([p[j] for p in per])) for j in range(len(stream.s))])
 
 
-def main(quick: bool = False) -> None:
+def _sewing_demos(n: int):
+    from visuoteach.demo.demonstration import Demonstration as Demo
+    from visuoteach.sim.demonstrator import demonstrate, roll_rad
+    from visuoteach.sim.layout import T_WORLD_MANDREL
+    from visuoteach.vision.sewing import load_sewing_objects
+
+    design, needle = load_sewing_objects()
+    demos, rolls = [], []
+    for k in range(n):
+        d = demonstrate(design, needle, 1, T_WORLD_MANDREL, seed=k, pairs=[0])
+        rolls.append([roll_rad(d.T_world_driver_a), roll_rad(d.T_world_driver_b)])
+        meta = {
+            "task": "sewing",
+            "initial_states": dict(d.initial_states),
+            "initial_holder": d.initial_holder,
+            "object": "needle",
+            "task_frame": "mandrel",
+            "tools": ["driver_a", "driver_b", "mandrel"],
+            "grasps": [{"t": 0.0, "tool": "driver_a", "T_tool_object": d.T_tool_needle_a[0]}],
+        }
+        recs = d.tool_pose_records(np.arange(0.0, d.times[-1], 1.0 / 30.0))
+        demos.append(Demo.from_streams(recs, d.events, meta, source=f"person[{k}]"))
+    return demos, np.degrees(np.array(rolls))
+
+
+def _roll_ranges(model) -> None:
+    from visuoteach.control.taskref import task_reference
+    from visuoteach.experiments.sewing import flange_roll_range
+    from visuoteach.vision.sewing import load_sewing_objects
+    from visuoteach.vision.tools import load_tools
+
+    _, needle = load_sewing_objects()
+    tools = load_tools()
+    reference = task_reference(model, {"driver_a": "A", "driver_b": "B"})
+    for robot, tool in (("A", "driver_a"), ("B", "driver_b")):
+        T_ee_tool = se3.inv(tools[tool].frames["flange"])
+        lo, hi = np.degrees(flange_roll_range(reference, robot, T_ee_tool, needle.T_tool_needle()))
+        rolls, T_prev = [0.0], None
+        for k, prim in enumerate(reference.primitives):
+            for tr in prim.tracks:
+                if tr.robot != robot or tr.static:
+                    continue
+                grasp = model.primitives[k].streams[tool].T_tool_subject
+                T = tr.T_frame_target if tr.target == "tool" else tr.T_frame_target @ se3.inv(grasp)
+                T_fl = T @ se3.inv(T_ee_tool)
+                seq = T_fl if T_prev is None else np.concatenate([T_prev[None], T_fl])
+                dR = np.swapaxes(seq[:-1, :3, :3], 1, 2) @ seq[1:, :3, :3]
+                rolls.extend(rolls[-1] + np.cumsum(Rotation.from_matrix(dR).as_rotvec()[:, 2]))
+                T_prev = T_fl[-1]
+        lo2, hi2 = np.degrees([min(rolls), max(rolls)])
+        print(
+            f"   arm {robot}: flange_roll_range {lo:7.1f} .. {hi:6.1f} deg (span {hi - lo:5.1f});"
+            f" with the learnt grasps {lo2:7.1f} .. {hi2:6.1f} deg (span {hi2 - lo2:5.1f})"
+        )
+
+
+def main(quick: bool = False, model_path: str | None = None) -> None:
+    if model_path is not None:
+        from visuoteach.learn import TaskModel
+
+        print(f"4. flange roll over the reference of {model_path}")
+        _roll_ranges(TaskModel.load(model_path))
+        return
     demos = _turning_demos(5, np.radians(400.0))
     kw = {"k_values": range(1, 6 if quick else 11)}
     ref = fit_task(demos, **kw)
@@ -105,6 +173,12 @@ def main(quick: bool = False) -> None:
         "TangentChart",
     )
 
+    demos, person = _sewing_demos(5)
+    print("4. Task 2 from five demonstrations by the simulated person (one stitch each)")
+    print(f"   the person's own roll per stitch: A {np.round(person[:, 0], 1)} deg, B {np.round(person[:, 1], 1)} deg")
+    _roll_ranges(fit_task(demos))
+
 
 if __name__ == "__main__":
-    main(quick="--quick" in sys.argv)
+    args = sys.argv[1:]
+    main(quick="--quick" in args, model_path=args[args.index("--model") + 1] if "--model" in args else None)
