@@ -10,37 +10,54 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from visuoteach.learn.task import PrimitiveModel, TaskModel
 
-__all__ = ["plot_primitive", "plot_task"]
+__all__ = ["display_coordinates", "plot_primitive", "plot_task"]
 
 _AXES = ("x", "y", "z")
 _COLOURS = ("tab:red", "tab:green", "tab:blue")
 
 
+def display_coordinates(T: np.ndarray, R_start: np.ndarray) -> np.ndarray:
+    """Poses ``(n, 4, 4)`` along a path to ``(n, 6)`` for display: position (m) and the rotation turned since
+    ``R_start`` (rad): the rotation vector from ``R_start`` to the first pose plus the sum of each step's
+    rotation vector about the moving frame's own axes (a turn of 400 degrees reads 400, not 40, and a
+    moving axis does not make it jump)."""
+    R = T[:, :3, :3]
+    first = Rotation.from_matrix(R_start.T @ R[0]).as_rotvec()
+    steps = Rotation.from_matrix(np.swapaxes(R[:-1], 1, 2) @ R[1:]).as_rotvec().reshape(-1, 3)
+    return np.column_stack([T[:, :3, 3], first + np.vstack([np.zeros(3), np.cumsum(steps, axis=0)])])
+
+
 def plot_primitive(prim: PrimitiveModel, path: str | Path, *, n_sigma: float = 2.0) -> Path:
-    """One PNG: a column per tool; rows: position (mm), rotation vector (deg, display only), speed ratio.
+    """One PNG: a column per tool; rows: position (mm), rotation (deg, display only), speed ratio.
 
     Demonstrations are thin lines (DTW-aligned phase), the GMR mean a thick line, the tube the mean
-    +- ``n_sigma`` standard deviations of each coordinate.
+    +- ``n_sigma`` standard deviations of each coordinate. The rotation is drawn as turned since the
+    mean's start (:func:`display_coordinates`: a turn past 180 degrees goes on rising), its tube the
+    standard deviation about the chart's reference.
     """
     tools = list(prim.streams)
     fig, axes = plt.subplots(3, len(tools), figsize=(4.2 * len(tools), 8.0), squeeze=False, sharex=True)
     for col, tool in enumerate(tools):
         st = prim.streams[tool]
         sd = np.sqrt(np.maximum(np.diagonal(st.cov, axis1=1, axis2=2), 0.0))
+        R_start = st.T[0, :3, :3]
+        demos = [(s_i, display_coordinates(st.chart.to_poses(x_i, s_i), R_start)) for s_i, x_i in st.demos]
+        mean = display_coordinates(st.T, R_start)
         for row, (sl, scale, unit) in enumerate(((slice(0, 3), 1e3, "mm"), (slice(3, 6), np.degrees(1.0), "deg"))):
             ax = axes[row, col]
             for j, c in zip(range(sl.start, sl.stop), _COLOURS, strict=True):
-                for s_i, x_i in st.demos:
+                for s_i, x_i in demos:
                     ax.plot(s_i, x_i[:, j] * scale, color=c, lw=0.5, alpha=0.35)
-                m = st.mean[:, j] * scale
+                m = mean[:, j] * scale
                 ax.fill_between(
                     st.s, m - n_sigma * sd[:, j] * scale, m + n_sigma * sd[:, j] * scale, color=c, alpha=0.2
                 )
                 ax.plot(st.s, m, color=c, lw=2.0, label=("" if row == 0 else "r") + _AXES[j - sl.start])
-            what = "position" if row == 0 else "rotation vector about R0"
+            what = "position" if row == 0 else "rotation turned"
             ax.set_ylabel(f"{what} ({unit})")
             ax.legend(loc="best", fontsize=7)
         title = f"{tool}: {st.subject} in {st.frame}" + (" (static)" if st.static else f", K={st.k}")
