@@ -52,7 +52,7 @@ def test_a_tool_learnt_in_the_object_frame_is_composed_with_the_holder(model):
     expected = pm.streams["A"].T @ pm.streams["B"].T
     assert se3.translation_distance(b.T_frame_target, expected).max() < 1e-9
     # Against the demonstrations: half-way through, B's composed task-frame pose is near where they put B
-    # (taken as a needle-frame pose instead, it would be centimetres off).
+    # (taken as a needle-frame pose instead, it would be about a centimetre off).
     from visuoteach.demo.segment import segment
 
     mid = []
@@ -61,7 +61,7 @@ def test_a_tool_learnt_in_the_object_frame_is_composed_with_the_holder(model):
         mid.append(se3.inv(T_CAM_MANDREL) @ d.pose_at("B", 0.5 * (seg.t0 + seg.t1)))
     i = len(b.times_s) // 2
     assert se3.translation_distance(b.T_frame_target[i], se3.mean(np.stack(mid))) < 0.003
-    assert se3.translation_distance(pm.streams["B"].T[i], se3.mean(np.stack(mid))) > 0.01
+    assert se3.translation_distance(pm.streams["B"].T[i], se3.mean(np.stack(mid))) > 0.006
 
 
 def test_speed_schedule_is_inverted_and_constant_speed_is_the_demonstration(model):

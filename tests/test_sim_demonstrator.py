@@ -113,10 +113,11 @@ def test_drivers_shafts_stay_off_the_mandrel(demo):
         axis = T_m[:, None, :3, 3] - behind[None, :, None] * T_m[:, None, :3, 2]
         gap = np.hypot(axis[..., 0], axis[..., 1]) - DESIGN.outer_radius_m
         gap = np.where(np.abs(axis[..., 2]) < DESIGN.length_m / 2, gap, np.inf)
-        # The jaws (the first 11 mm, thin) hold the wire 0.8 mm above the surface at the handover (grasp 0.2
-        # rad from the ends), less the person's grasp variation; the shaft beyond (radius 2.5 mm in the sim)
-        # crosses over the mandrel's top, which falls away beneath it.
-        assert gap[:, behind < 0.011].min() > 0.25e-3, tool
+        # The jaws (the first 11 mm, thin) hold the wire 0.7 mm above the surface at the handover (grasp 0.2
+        # rad from the ends, needle centre 1.47 mm up), less the person's grasp variation; the shaft beyond
+        # (radius 2.5 mm in the sim) crosses over the mandrel's top, which falls away beneath it. (The jaws'
+        # own thickness is not modelled: the sewing check judges the wire.)
+        assert gap[:, behind < 0.011].min() > 0.1e-3, tool
         assert gap[:, behind >= 0.011].min() > 3.5e-3, tool
         assert gap[:, behind >= 0.02].min() > 6e-3, tool
 

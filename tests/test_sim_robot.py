@@ -13,6 +13,7 @@ from visuoteach.geometry.registration import register_points
 from visuoteach.sim import SimClock, SimRobot, build_cell, sewing_cell
 from visuoteach.sim.layout import CellSpec
 from visuoteach.sim.robot import open_loop_replay_errors_m
+from visuoteach.vision.tools import load_tools
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +33,9 @@ def test_protocols(cell, robot):
     assert isinstance(SimClock(cell), Clock)
     assert robot.name == "A"
     np.testing.assert_allclose(robot.joint_limits[3], np.radians([-120, 120]))
-    np.testing.assert_allclose(robot.T_ee_tool, se3.make(t=[0, 0, 0.15]))
+    # The tool file's flange frame: 150 mm behind the jaws, turned about the shaft (the driver's mounting).
+    np.testing.assert_allclose(robot.T_ee_tool, se3.inv(load_tools()["driver_a"].frames["flange"]), atol=1e-12)
+    np.testing.assert_allclose(robot.T_ee_tool[:3, 3], [0, 0, 0.15], atol=1e-12)
     with pytest.raises(InvalidInputError, match="no arm"):
         SimRobot(cell, "Z")
 

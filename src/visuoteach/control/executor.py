@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.ndimage import maximum_filter1d, uniform_filter1d
 
 from visuoteach.control.driver import Clock, JointLimitError, RobotDriver, UnreachableError
 from visuoteach.control.kalman import DualRateKalman
@@ -255,6 +256,9 @@ class Executor:
         The filters' noise (the paper's by default); ``kalman_kwargs`` go to :class:`DualRateKalman`.
     approach_tol_m, approach_tol_rad, approach_timeout_s, settle_tol_m, settle_timeout_s, jaw_wait_s
         Phase tolerances and times (m, rad, s).
+    speed_fraction : float or None
+        Where the reference would ask a robot for more than this fraction of its servo's speed limits,
+        its clock slows down (the speed override of :meth:`_retime`, shared by all robots); None: never.
     """
 
     def __init__(
@@ -278,6 +282,7 @@ class Executor:
         settle_tol_m: float = 0.5e-3,
         settle_timeout_s: float = 1.0,
         jaw_wait_s: float = 0.2,
+        speed_fraction: float | None = 0.8,
     ) -> None:
         missing = [r for r in robots if r not in tools or r not in T_cam_base]
         if missing:
@@ -297,6 +302,9 @@ class Executor:
             approach_timeout_s, settle_tol_m, settle_timeout_s,
         )  # fmt: skip
         self.jaw_wait_s = jaw_wait_s
+        if speed_fraction is not None and not 0 < speed_fraction <= 1:
+            raise InvalidInputError(f"Executor: speed_fraction must be in (0, 1], got {speed_fraction}")
+        self.speed_fraction = speed_fraction
         self._jaw_events: list[tuple[float, str, str]] = []
         self._started = False
         self._k_prim = 0
@@ -396,7 +404,42 @@ class Executor:
             if tr.robot not in self.robots:
                 raise InvalidInputError(f"primitive {prim.name!r}: no robot {tr.robot!r} in the executor")
             plan[tr.robot] = self._plan_track(prim, tr, frames, grasps)
+        self._retime(plan)
         return plan
+
+    def _retime(self, plan: dict) -> None:
+        """Slow the primitive's reference clock where following it would ask a robot for more than
+        ``speed_fraction`` of its servo's speed limits (a speed override, shared by all robots so they stay
+        in step): reference time then runs at ``1 / f`` of the clock, ``f`` the largest ratio of reference
+        to allowed speed over the robots, smoothed over ``0.2 s``. The path is unchanged; without it the
+        servo saturates and the tool lags its reference (a fast roll of a driver lagging by tens of degrees)."""
+        moving = [p for p in plan.values() if not p["track"].static and len(p["targets"]) > 1]
+        if not moving or self.speed_fraction is None:
+            return
+        n = max(len(p["targets"]) for p in moving)
+        f = np.ones(n)
+        for p in moving:
+            lim = self.robots[p["track"].robot].pbvs.limits
+            tw = p["twists"]
+            ratio = np.maximum(
+                np.linalg.norm(tw[:, :3], axis=1) / (self.speed_fraction * lim.max_speed_m_s),
+                np.linalg.norm(tw[:, 3:], axis=1) / (self.speed_fraction * lim.max_angular_speed_rad_s),
+            )
+            f[: len(ratio)] = np.maximum(f[: len(ratio)], ratio)
+        if f.max() <= 1.0:
+            return
+        w = max(1, round(0.2 / self.dt))
+        f = maximum_filter1d(f, 2 * w + 1, mode="nearest")  # slow down ahead of the fast part, and after it
+        f = np.maximum(uniform_filter1d(f, w, mode="nearest"), 1.0)
+        ref_t = np.arange(n) * self.dt
+        exec_t = np.concatenate([[0.0], np.cumsum(f[1:] * self.dt)])
+        new_exec = np.arange(0.0, exec_t[-1] + 0.5 * self.dt, self.dt)
+        new_ref = np.interp(new_exec, exec_t, ref_t)
+        for p in moving:
+            k = len(p["targets"])
+            q = np.minimum(new_ref, ref_t[k - 1])
+            p["targets"] = se3.resample(ref_t[:k], p["targets"], q)
+            p["twists"] = reference_twists(p["targets"], self.dt)
 
     def _plan_track(self, prim: PrimitiveReference, tr: ToolTrack, frames, grasps) -> dict:
         where = f"primitive {prim.name!r}, robot {tr.robot!r}"

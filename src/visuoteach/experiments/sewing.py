@@ -614,6 +614,7 @@ def run_stitches(
             hands.log.clear()
             hands.logging = True
             prim_out, results = [], []
+            jaw_state = {"A": "closed", "B": "open"}  # as the stitch starts: A holds the needle
             jaws: tuple = ()
             for prim in reference.primitives:
                 res = ex.run(TaskReference((prim,)), frames={"mandrel": frame_slot}, grasps=grasps)
@@ -622,7 +623,7 @@ def run_stitches(
                 results.append(res)
                 if not out.ok:
                     break
-                grasps = _handover_grasps(prim, source, grasps)
+                grasps = _handover_grasps(prim, source, grasps, jaw_state)
             hands.logging = False
             tap.black = None
             jaw_events = [ToolEvent(t, {"A": "driver_a", "B": "driver_b"}[r], st) for t, r, st in jaws]
@@ -638,11 +639,16 @@ def run_stitches(
     return SewingResult(tuple(outcomes), cfg, demo_T)
 
 
-def _handover_grasps(prim, source: VisionSource, grasps: dict) -> dict:
+def _handover_grasps(prim, source: VisionSource, grasps: dict, jaws: dict[str, str]) -> dict:
     """After a primitive in which both jaws were closed, the grasp of the driver that keeps the needle:
     while both hold it rigidly, ``T_new_needle = inv(T_cam_new) @ T_cam_old @ T_old_needle`` from the
-    tracked poses (as learning takes it from the demonstrations)."""
-    closed = {tr.robot for tr in prim.tracks if tr.static or tr.jaw_start == "closed"}
+    tracked poses (as learning takes it from the demonstrations). ``jaws``: each robot's jaw state so far,
+    updated here with the primitive's commands."""
+    for tr in prim.tracks:
+        for state in (tr.jaw_start, tr.jaw_end):
+            if state is not None:
+                jaws[tr.robot] = state
+    closed = {r for r, st in jaws.items() if st == "closed"}
     if len(grasps) != 1 or closed != {"A", "B"}:
         return grasps
     ((old, T_old),) = grasps.items()
@@ -691,7 +697,17 @@ def task_start_q(
             candidates += [q, *_wrist_flips(robot, q)]
     if not candidates:
         return start_posture(robot, q_seed, roll_range)[0]
-    return max(candidates, key=lambda q: _joint7_room(robot, q, roll_range))
+    lim = robot.joint_limits
+
+    def score(q):
+        # Enough room for joint 7's roll first, then the other joints away from their limits (the task
+        # moves them too), then near the seed (the home posture's elbow).
+        margin = float(np.min(np.minimum(q[:6] - lim[:6, 0], lim[:6, 1] - q[:6])))
+        return (
+            min(_joint7_room(robot, q, roll_range), 0.3) + min(margin, 0.5) - 0.01 * float(np.linalg.norm(q - q_seed))
+        )
+
+    return max(candidates, key=score)
 
 
 def flange_roll_range(

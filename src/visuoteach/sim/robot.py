@@ -51,7 +51,8 @@ class SimRobot:
     ----------
     rest_q : ndarray, shape (7,)
         Posture towards which :meth:`command_flange` resolves the arm's redundancy (the elbow's
-        self-motion); the joints at construction, settable.
+        self-motion; its joint 7 is not used: the flange's spin is the command's); the joints at
+        construction, settable.
     """
 
     def __init__(self, cell: Cell, arm: str, ik_tol_m: float = 1e-4, ik_tol_rad: float = 1e-3):
@@ -114,9 +115,14 @@ class SimRobot:
 
     def command_flange(self, T_base_ee: NDArray[np.float64]) -> None:
         T = se3.as_pose(T_base_ee, f"robot {self.name}: flange command")
+        q0 = self.cell.arm_target(self.name)
+        # The rest posture shapes the elbow, not the flange's spin: joint 7 is left where the last command
+        # put it, so a roll about the flange axis (a driver turning the needle) stays on joint 7 instead of
+        # being shared out over the arm and drifting the posture towards other joints' limits.
+        q_rest = np.asarray(self.rest_q, dtype=float).copy()
+        q_rest[6] = q0[6]
         res = solve_ik(
-            self._model, T, self.cell.arm_target(self.name), q_rest=self.rest_q,
-            max_step_rad=self.max_self_motion_step_rad,
+            self._model, T, q0, q_rest=q_rest, max_step_rad=self.max_self_motion_step_rad,
         )  # fmt: skip
         if not res.ok(self.ik_tol_m, self.ik_tol_rad):
             raise UnreachableError(

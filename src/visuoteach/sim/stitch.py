@@ -27,19 +27,20 @@ radius, and it depends only on the centre: :func:`solve_stitch_geometry` maximis
 ``h`` above the outer surface (a bounded scalar search after a grid), subject to the circle dipping below
 the inner surface, and sets ``y_c`` so the tip crosses the outer surface at the slots' mid-length.
 
-The packaged design has axial pairs (outer radius 12 mm, wall 1 mm, 6 mm x 2 mm slots across the axis,
+The packaged design has axial pairs (outer radius 12 mm, wall 1 mm, 6 mm x 3 mm slots across the axis,
 6.5 mm apart along it, 4 mm needle, 0.25 mm wire): the needle's plane contains the mandrel's axis, its
 section of the wall is straight, and the drivers' shafts (along the needle's axis) cross over the
 mandrel's top from either side, so no tilt is needed (``python -m visuoteach.sim.stitch`` prints the
-table):
+table). The slots are 3 mm wide so that the stitch has 0.7 mm of clearance to the wall: what a servo
+whose tool error is a few tenths of a millimetre needs (at 2 mm wide the best is 0.30 mm):
 
 =========  ============  ==============
 tilt       best height   clearance
 =========  ============  ==============
-0 deg      1.62 mm       0.298 mm
-10 deg     1.58 mm       0.291 mm
-20 deg     1.46 mm       0.270 mm
-30 deg     1.26 mm       0.233 mm
+0 deg      1.47 mm       0.722 mm
+10 deg     1.43 mm       0.715 mm
+20 deg     1.29 mm       0.690 mm
+30 deg     1.06 mm       0.647 mm
 =========  ============  ==============
 
 A tilt lowers one driver's shaft towards the mandrel as it raises the other's. With circumferential pairs

@@ -36,8 +36,8 @@ File format: under the mandrel tool (``tools.mandrel.design``) and a top-level `
           length_m: 0.060
           pair_direction: axial    # entry and exit slots one behind the other along the axis
           slot_length_m: 0.006     # across the stitch (around the circumference, for axial pairs)
-          slot_width_m: 0.002      # along the stitch
-          pair_spacing_m: 0.005    # entry to exit slot centre, along the surface
+          slot_width_m: 0.003      # along the stitch
+          pair_spacing_m: 0.0065   # entry to exit slot centre, along the surface
           rings_z_m: [-0.015, 0.0, 0.015]
           pairs_per_ring: 8
 

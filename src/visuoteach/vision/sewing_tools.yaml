@@ -14,13 +14,15 @@ tools:
     prism: {faces: 5, marker_size_m: 0.010, quiet_zone_m: 0.001, ids: [0, 1, 2, 3, 4]}
     T_tool_body: {translation: [0.0, 0.0, -0.060], rotvec: [0.0, 0.0, 0.0]}
     frames:
-      flange: {translation: [0.0, 0.0, -0.150], rotvec: [0.0, 0.0, 0.0]}
+      # The drivers are mounted on their arms' flanges turned about the shaft so that, at the stitch's
+      # start, joint 7 has room for the half turn each drives the needle by (A's insert, B's pull).
+      flange: {translation: [0.0, 0.0, -0.150], rotvec: [0.0, 0.0, -1.815]}
   driver_b:
     dictionary: DICT_4X4_50
     prism: {faces: 5, marker_size_m: 0.010, quiet_zone_m: 0.001, ids: [5, 6, 7, 8, 9]}
     T_tool_body: {translation: [0.0, 0.0, -0.060], rotvec: [0.0, 0.0, 0.0]}
     frames:
-      flange: {translation: [0.0, 0.0, -0.150], rotvec: [0.0, 0.0, 0.0]}
+      flange: {translation: [0.0, 0.0, -0.150], rotvec: [0.0, 0.0, 2.88]}
   mandrel:
     dictionary: DICT_4X4_50
     prism: {faces: 8, marker_size_m: 0.010, quiet_zone_m: 0.001, ids: [10, 11, 12, 13, 14, 15, 16, 17]}
@@ -35,7 +37,7 @@ tools:
       length_m: 0.060
       pair_direction: axial
       slot_length_m: 0.006
-      slot_width_m: 0.002
+      slot_width_m: 0.003
       pair_spacing_m: 0.0065
       rings_z_m: [-0.015, 0.0, 0.015]
       pairs_per_ring: 8
