@@ -15,7 +15,8 @@ measured in the same process, and the accuracy figures behind them.
    perfectly at 30 Hz; ``--model``: from a task model file instead, e.g. the ``task.json`` of
    ``visuoteach experiment sewing``): as ``experiments.sewing.flange_roll_range`` computes it (one nominal
    grasp for every primitive) and with each primitive's learnt grasp (B holds the needle at another arc
-   angle than A); and the person's own roll per stitch.
+   angle than A); the person's own roll per stitch; and per moving stream the angle between the GMR
+   mean and the demonstrations' aligned mean.
 """
 
 from __future__ import annotations
@@ -124,12 +125,30 @@ def _roll_ranges(model) -> None:
         )
 
 
+def _fidelity(model) -> None:
+    """Per moving stream: its chart, K, and the angle between the GMR mean and the demos' aligned mean."""
+    for p in model.primitives:
+        row = []
+        for tool, st in p.streams.items():
+            if not st.static:
+                err = np.degrees(se3.rotation_angle(st.T, _aligned_mean(st)))
+                kind = "reference" if type(st.chart).__name__ == "ReferenceChart" else "fixed"
+                row.append(f"{tool} ({kind}, K={st.k}) max {err.max():5.1f} mean {err.mean():4.1f}")
+        print(f"   primitive {p.index + 1}: " + ("; ".join(row) or "(all static)"))
+
+
 def main(quick: bool = False, model_path: str | None = None) -> None:
     if model_path is not None:
         from visuoteach.learn import TaskModel
 
+        model = TaskModel.load(model_path)
         print(f"4. flange roll over the reference of {model_path}")
-        _roll_ranges(TaskModel.load(model_path))
+        _roll_ranges(model)
+        print("   GMR mean vs the demonstrations' aligned mean, orientation (deg):")
+        _fidelity(model)
+        planned = [p.schedule.duration_s for p in model.primitives]
+        demo = sum(p.demo_duration_s for p in model.primitives)
+        print(f"   speed schedule: {sum(planned):.2f} s planned per cycle ({np.round(planned, 2)}), demos {demo:.2f} s")
         return
     demos = _turning_demos(5, np.radians(400.0))
     kw = {"k_values": range(1, 6 if quick else 11)}
@@ -176,7 +195,10 @@ def main(quick: bool = False, model_path: str | None = None) -> None:
     demos, person = _sewing_demos(5)
     print("4. Task 2 from five demonstrations by the simulated person (one stitch each)")
     print(f"   the person's own roll per stitch: A {np.round(person[:, 0], 1)} deg, B {np.round(person[:, 1], 1)} deg")
-    _roll_ranges(fit_task(demos))
+    model = fit_task(demos)
+    _roll_ranges(model)
+    print("   GMR mean vs the demonstrations' aligned mean, orientation (deg):")
+    _fidelity(model)
 
 
 if __name__ == "__main__":
