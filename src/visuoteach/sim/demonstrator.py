@@ -594,6 +594,16 @@ def demonstrate(
         cfg.endpoint_rad,
     )
     t_b_free = -np.inf  # when B last let go (its tremor ramps in from there)
+    roll_done = {DRIVER_A: (0.0, 1), DRIVER_B: (0.0, 1)}  # each hand's roll up to a sample, counted once
+
+    def rolled_until(tool: str, T: NDArray[np.float64], j: int) -> float:
+        """The hand's roll from the first sample to sample ``j - 1`` (the poses before ``j`` are final)."""
+        total, done = roll_done[tool]
+        if j > done:
+            total += roll_rad(T[done - 1 : j])
+            roll_done[tool] = (total, j)
+        return total
+
     T_A = np.zeros((n, 4, 4))
     T_B = np.zeros((n, 4, 4))
     T_N = np.zeros((n, 4, 4))
@@ -688,7 +698,8 @@ def demonstrate(
         free[DRIVER_A].move(d_, t_wd, A_rel, A_back, person.vec(0.2 * cfg.via_m, 0.2 * cfg.via_rad))
         # A's way back to the re-grasp unwinds the roll the insert gave it.
         dev = person.vec_above(cfg.via_m, cfg.via_rad, up)
-        rolled = roll_rad(np.concatenate([T_A[:jd], free[DRIVER_A].T[free[DRIVER_A].idx(d_, t_wd)]]))
+        back = free[DRIVER_A].T[free[DRIVER_A].idx(d_, t_wd)]
+        rolled = rolled_until(DRIVER_A, T_A, jd) + roll_rad(np.concatenate([T_A[jd - 1 : jd], back]))
         paths = {k: free[DRIVER_A].move_path(t_wd, t_carry, A_back, A_pre, dev, "early", k) for k in (-1, 0, 1)}
         free[DRIVER_A].T[free[DRIVER_A].idx(t_wd, t_carry)] = paths[_unwinding(rolled, paths)]
         t_af = t_carry + 0.15 * du["a_final"]
@@ -720,11 +731,11 @@ def demonstrate(
         # nearly a whole turn per stitch); so does A's carry to the next start, should it need to.
         retreat = (g, t_br, mandrel.T, M[i], mandrel.T[jb], B_open, B_rest_next, turn, dev, "late")
         paths = {k: free[DRIVER_B].around_path(*retreat, turns=k) for k in (-1, 0, 1)}
-        free[DRIVER_B].T[free[DRIVER_B].idx(g, t_br)] = paths[_unwinding(roll_rad(T_B[:jg]), paths)]
+        free[DRIVER_B].T[free[DRIVER_B].idx(g, t_br)] = paths[_unwinding(rolled_until(DRIVER_B, T_B, jg), paths)]
         free[DRIVER_B].hold(t_br, np.inf, B_rest_next)
         G_a_cur = G_a_re[i]
         paths = {k: needle_nom.around_path(*carry, turns=k) for k in (-1, 0, 1)}
-        k = _unwinding(roll_rad(T_A[:jg]), {k: p @ se3.inv(G_a_cur) for k, p in paths.items()})
+        k = _unwinding(rolled_until(DRIVER_A, T_A, jg), {k: p @ se3.inv(G_a_cur) for k, p in paths.items()})
         needle_nom.T[needle_nom.idx(g, t_ret)] = paths[k]
         t_stop = end if i < n_cycles - 1 else np.inf
         idx = needle_nom.idx(times[jg], t_stop)
