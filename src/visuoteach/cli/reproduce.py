@@ -125,13 +125,13 @@ def reproduce(
         log.parent.mkdir(parents=True, exist_ok=True)
     setup = CellSetup(seed, camera_rate, calib_views, register_poses, settle_s)
     cfg = SewingConfig(stitches=stitches, seed=seed, servo=not no_servo)
-    mode = "open loop (no servo)" if no_servo else "visual servoing"
+    mode = "open loop (--no-servo)" if no_servo else "with visual servoing"
     with tempfile.TemporaryDirectory(prefix="visuoteach-reproduce-") as tmp, progress_bar("{task.description}") as bar:
         job = bar.add_task("setting up", total=None)
 
         def on_setup(stage: str, done: int, total: int) -> None:
             what = "calibration pairs" if stage == "calibrating" else "arms"
-            bar.update(job, description=f"{stage}: {done}/{total} {what}")
+            bar.update(job, description=f"{stage} ({what})", completed=done, total=total)
 
         session = open_robot_cell(work if work is not None else Path(tmp), setup, progress=on_setup)
         try:
@@ -143,7 +143,7 @@ def reproduce(
                 bar.update(job, description=text)
 
             def on_time(t: float) -> None:
-                bar.update(job, description=f"{label['text']}  t = {t:.1f} s")
+                bar.update(job, description=f"{label['text']}, sim time {t:.1f} s")
 
             def on_stitch(st, recs, results, truth) -> None:
                 bar.advance(job)
@@ -180,9 +180,9 @@ def reproduce(
     prim_ok = sum(p.outcome.ok for p in run.primitives)
     reasons = sorted({s.reason for s in sts if s.reason})
     console.print(
-        f"{ok} of {len(sts)} stitches succeeded ({mode}"
-        + (f"; failures: {', '.join(reasons)}" if reasons else "")
-        + f"); {len(run.primitives)} of {len(sts) * n_prim} primitives run, {prim_ok} ok",
+        f"{ok} of {len(sts)} stitches succeeded {mode}"
+        + (f" (failed: {', '.join(reasons)})" if reasons else "")
+        + f"; {len(run.primitives)} of {len(sts) * n_prim} primitives run, {prim_ok} ok",
         highlight=False,
         markup=False,
     )
@@ -200,21 +200,21 @@ def _print_table(run, labels) -> None:
     for k, label in enumerate(labels):
         console.print(f"primitive {k + 1}: {label}", highlight=False, markup=False)
     table = Table(show_edge=False, pad_edge=False)
-    for col in ("stitch", "primitive", "result", "duration"):
+    for col in ("stitch", "prim.", "result", "time"):
         table.add_column(col, justify="left" if col == "result" else "right", no_wrap=True)
     for r in robots:
-        table.add_column(f"{r} error", justify="right", no_wrap=True)
-        table.add_column(f"{r} true", justify="right", no_wrap=True)
+        table.add_column(f"{r} error mm", justify="right", no_wrap=True)
     for p in run.primitives:
         o = p.outcome
         result = "ok" if o.ok else (f"{o.reason} ({o.robot})" if o.robot else str(o.reason))
         row = [str(p.stitch + 1), str(p.index + 1), result, f"{o.duration_s:.2f} s"]
         for r in robots:
-            row += [_mm(o.final_error_m.get(r, np.nan)), _mm(p.true_final_error_m.get(r, np.nan))]
+            e, e_true = o.final_error_m.get(r, np.nan), p.true_final_error_m.get(r, np.nan)
+            row.append("-" if not np.isfinite(e) else f"{_mm(e)} / {_mm(e_true)}")
         table.add_row(*row)
     console.print(table)
     console.print(
-        "error: the servo's final error in mm (its estimate against the reference; '-' for a robot holding "
-        "still); true: the simulator's true tool position against the reference, mm",
+        "error: at the primitive's end, the servo's error (its estimate against the reference) / the true "
+        "one (the simulator's tool position against the reference); '-': the robot held still",
         highlight=False,
     )
