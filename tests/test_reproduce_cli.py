@@ -122,7 +122,8 @@ def test_the_log_reads_back_as_the_command_reported(servo_run):
         assert st.reason in text and f"stitch 1 (pair {st.pair}): failed" in text
     assert f"wrote {out / 'reproduction.mcap'}" in text
     assert log.metadata["servo"] is True and log.metadata["task_model"].endswith("task.json")
-    assert log.metadata["command"].startswith("visuoteach")
+    assert log.metadata["command"] == "visuoteach reproduce"
+    assert log.metadata["options"]["seed"] == 3 and log.metadata["options"]["no_servo"] is False
 
 
 def test_the_servo_channels_agree_with_each_other_and_the_truth(servo_run):
@@ -139,10 +140,10 @@ def test_the_servo_channels_agree_with_each_other_and_the_truth(servo_run):
         assert len(rl.vision) == sum(p.outcome.n_frames[r] for p in log.primitives) > 0
         # The flange commands, through the tool's mounting, are where the robot's kinematics put the tool
         # a tick later (the joint servo follows its set-point within a tick at these speeds).
-        T_ee_tool = np.array(log.metadata["robots"][r]["T_ee_tool"])
-        k = np.searchsorted(rl.measured.t, rl.command.t + 1.5e-3)
+        cmd = log.commanded_tool(r)
+        k = np.searchsorted(rl.measured.t, cmd.t + 1.5e-3)
         ok = k < len(rl.measured)
-        lag = se3.translation_distance(rl.command.T[ok] @ T_ee_tool, rl.measured.T[k[ok]])
+        lag = se3.translation_distance(cmd.T[ok], rl.measured.T[k[ok]])
         assert len(rl.command) >= len(rl.measured) - 5 and np.median(lag) < 2e-4, np.median(lag)
         # The true final error recomputed from the logged reference and truth.
         tt = log.truth[tool].t

@@ -8,8 +8,8 @@ board images, arms A and B registered through vision), then the stitches run und
 
 from __future__ import annotations
 
+import json
 import os
-import sys
 import tempfile
 from datetime import datetime
 from pathlib import Path
@@ -154,7 +154,9 @@ def reproduce(
                     verdict = f"failed, {st.reason} ({where}): {st.detail}"
                 console.print(f"stitch {st.index + 1} (pair {st.pair}): {verdict}", highlight=False, markup=False)
 
-            meta = {"task_model": str(task), "command": " ".join(["visuoteach", *sys.argv[1:]]), "setup": vars(setup)}
+            ctx = click.get_current_context()
+            options = {k: str(v) if isinstance(v, Path) else v for k, v in ctx.params.items()}
+            meta = {"task_model": str(task), "command": ctx.command_path, "options": options, "setup": vars(setup)}
             run = run_reproduction(
                 session,
                 model,
@@ -169,8 +171,6 @@ def reproduce(
             summary = run_summary(run, session)
         finally:
             session.close()
-    import json
-
     summary["setup"] = vars(setup)
     summary_path.write_text(json.dumps(summary, indent=1, default=float))
     _print_table(run, [p.label for p in model.primitives])

@@ -597,6 +597,13 @@ class ReproductionLog:
     stitches: tuple[Any, ...]
     truncated: bool
 
+    def commanded_tool(self, robot: str) -> PoseSeries:
+        """Robot ``robot``'s flange commands as tool poses, ``T_base_ee @ T_ee_tool`` (its base frame): to
+        compare with ``robots[robot].measured``."""
+        T_ee_tool = np.asarray(self.metadata["robots"][robot]["T_ee_tool"], dtype=float)
+        c = self.robots[robot].command
+        return PoseSeries(c.t, c.T @ T_ee_tool, c.frame)
+
 
 def _messages(path: Path):
     """Yield ``(topic, data)`` in file order; returns (as StopIteration's value) whether it was cut off."""
