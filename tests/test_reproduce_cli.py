@@ -159,6 +159,14 @@ def test_the_servo_channels_agree_with_each_other_and_the_truth(servo_run):
             # The servo believed itself within a few mm of the reference; the truth is within a few mm too
             # (calibration, registration and tracking errors): a gross mismatch would be a frame mix-up.
             assert e < 0.01
+        # Per tick: the servo's error is the estimate against the reference, the true one agrees with the
+        # records' true final errors at the primitives' ends.
+        t, believed, true = log.servo_errors(r)
+        np.testing.assert_allclose(believed, se3.translation_distance(rl.estimate.T, rl.reference.T))
+        for rec in log.primitives:
+            if not math.isnan(rec.true_final_error_m[r]):
+                i = np.flatnonzero(t <= rec.outcome.t_end)[-1]
+                assert true[i] == pytest.approx(rec.true_final_error_m[r], abs=1e-9)
     for b in TRUTH_BODIES:
         assert len(log.truth[b]) >= len(log.robots["A"].measured) - 5
     # The first primitive's jaw commands, at its start: A closed on the needle, B open.
@@ -170,7 +178,7 @@ def test_open_loop_replays_through_the_registration_without_vision(open_loop_run
     code, text, log, summary = open_loop_run
     st = summary["per_stitch"][0]
     assert code == (EXIT_OK if st["success"] else EXIT_FAILED), text
-    assert log.metadata["servo"] is False and "succeeded open loop (--no-servo)" in text
+    assert log.metadata["servo"] is False and "stitches succeeded open loop" in text
     for r in ("A", "B"):
         rl = log.robots[r]
         assert len(rl.vision) == 0 and all(p.outcome.n_frames[r] == 0 for p in log.primitives)

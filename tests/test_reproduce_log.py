@@ -24,7 +24,12 @@ from visuoteach.geometry import se3
 from visuoteach.sim import StitchResult
 
 ROBOTS = ("A", "B")
-META = {"robots": {"A": {"tool": "driver_a"}, "B": {"tool": "driver_b"}}, "task": "sewing"}
+T_WORLD_CAM = se3.from_rotvec([0.3, -0.2, 0.1], [0.5, 0.1, 0.9])
+META = {
+    "robots": {"A": {"tool": "driver_a", "T_ee_tool": se3.make(None, [0, 0, 0.1])}, "B": {"tool": "driver_b"}},
+    "truth": {"T_world_cam": T_WORLD_CAM},
+    "task": "sewing",
+}
 
 
 def _poses(rng, n):
@@ -157,6 +162,23 @@ def test_round_trip_is_exact(written):
     assert [(p.stitch, p.index) for p in log.primitives] == [(0, 0), (0, 1), (1, 0), (1, 1)]
     assert all(_same(a, b) for a, b in zip(log.stitches, [d[0] for d in data], strict=True))
     assert log.stitches[0].check.reason == "missed exit slot" and log.stitches[1].check is None
+
+
+def test_servo_errors_and_commanded_tool_poses_from_the_log(written):
+    path, data, _ = written
+    log = read_reproduction(path)
+    t, believed, true = log.servo_errors("A")
+    tr = [d[5]["A"] for d in data]
+    np.testing.assert_allclose(t, np.concatenate([x.t for x in tr]), atol=1e-9)
+    want = np.concatenate([se3.translation_distance(x.T_cam_target, x.T_cam_tool) for x in tr])
+    np.testing.assert_allclose(believed, want, atol=1e-12)
+    # The truth is logged on the same ticks here: the true error is against driver_a's pose at that tick.
+    T_world_a = np.concatenate([np.stack([row[1 + TRUTH_BODIES.index("driver_a")] for row in d[3]]) for d in data])
+    want = se3.translation_distance(np.concatenate([x.T_cam_target for x in tr]), se3.inv(T_WORLD_CAM) @ T_world_a)
+    np.testing.assert_allclose(true, want, atol=1e-12)
+    cmd = log.commanded_tool("A")
+    want = np.concatenate([d[4]["A"][1] for d in data]) @ se3.make(None, [0, 0, 0.1])
+    np.testing.assert_allclose(cmd.T, want, atol=1e-12)
 
 
 def test_every_message_decodes_with_mcap_ros2_from_the_schemas_in_the_file(written):

@@ -125,7 +125,7 @@ def reproduce(
         log.parent.mkdir(parents=True, exist_ok=True)
     setup = CellSetup(seed, camera_rate, calib_views, register_poses, settle_s)
     cfg = SewingConfig(stitches=stitches, seed=seed, servo=not no_servo)
-    mode = "open loop (--no-servo)" if no_servo else "with visual servoing"
+    mode = "open loop" if no_servo else "with visual servoing"
     with tempfile.TemporaryDirectory(prefix="visuoteach-reproduce-") as tmp, progress_bar("{task.description}") as bar:
         job = bar.add_task("setting up", total=None)
 
@@ -181,7 +181,7 @@ def reproduce(
     reasons = sorted({s.reason for s in sts if s.reason})
     console.print(
         f"{ok} of {len(sts)} stitches succeeded {mode}"
-        + (f" (failed: {', '.join(reasons)})" if reasons else "")
+        + (f"; failed: {', '.join(reasons)}" if reasons else "")
         + f"; {len(run.primitives)} of {len(sts) * n_prim} primitives run, {prim_ok} ok",
         highlight=False,
         markup=False,

@@ -604,6 +604,24 @@ class ReproductionLog:
         c = self.robots[robot].command
         return PoseSeries(c.t, c.T @ T_ee_tool, c.frame)
 
+    def servo_errors(self, robot: str) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """Per logged tick of ``robot``: times (s), the servo's error (its estimate against the reference,
+        m) and the true one (the simulator's tool position against the reference, m; the truth at the
+        nearest tick, through the true camera pose of the metadata; NaN without truth).
+
+        Both include the approach to each primitive's first pose, where the reference waits.
+        """
+        rl = self.robots[robot]
+        believed = se3.translation_distance(rl.estimate.T, rl.reference.T)
+        truth = self.truth.get(str(self.metadata["robots"][robot]["tool"]))
+        if truth is None or len(truth) == 0 or len(rl.reference) == 0:
+            return rl.reference.t, believed, np.full(len(rl.reference), np.nan)
+        T_cam_world = se3.inv(np.asarray(self.metadata["truth"]["T_world_cam"], dtype=float))
+        j = np.clip(np.searchsorted(truth.t, rl.reference.t), 1, len(truth) - 1)
+        j -= (rl.reference.t - truth.t[j - 1]) <= (truth.t[j] - rl.reference.t)  # the nearer (the earlier on a tie)
+        true = se3.translation_distance(rl.reference.T, T_cam_world @ truth.T[j])
+        return rl.reference.t, believed, true
+
 
 def _messages(path: Path):
     """Yield ``(topic, data)`` in file order; returns (as StopIteration's value) whether it was cut off."""
