@@ -20,7 +20,8 @@ import pytest
 from visuoteach.cli import main
 from visuoteach.cli.reproduce import EXIT_FAILED, EXIT_OK, exit_code
 from visuoteach.demo.demonstration import Demonstration
-from visuoteach.experiments.reproduction_log import TRUTH_BODIES, read_reproduction
+from visuoteach.experiments.reproduction_log import TRUTH_BODIES
+from visuoteach.experiments.reproduction_read import read_reproduction
 from visuoteach.geometry import se3
 from visuoteach.learn.task import fit_task
 

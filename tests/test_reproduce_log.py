@@ -13,12 +13,11 @@ from visuoteach.errors import DataNotFoundError
 from visuoteach.experiments.reproduction_log import (
     TRUTH_BODIES,
     PrimitiveRecord,
-    ReproductionLogError,
     ReproductionWriter,
     primitive_records,
-    read_reproduction,
     robot_topics,
 )
+from visuoteach.experiments.reproduction_read import ReproductionLogError, read_reproduction
 from visuoteach.experiments.sewing import StitchOutcome
 from visuoteach.geometry import se3
 from visuoteach.sim import StitchResult

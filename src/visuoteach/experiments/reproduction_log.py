@@ -4,11 +4,11 @@ One file per run, MCAP with profile ``ros2``: schemas in ``ros2msg`` text, messa
 standard ROS 2 types where one fits (``std_msgs/msg/String``, ``geometry_msgs/msg/PoseStamped``) and
 three of our own, serialised with ``rosbags``' ROS 2 Jazzy type store (as the demonstration recordings of
 :mod:`visuoteach.demo.recording` are); ``mcap-ros2-support`` decodes every channel from the schemas in the
-file (tested). :class:`ReproductionWriter` writes it, :func:`read_reproduction` reads it back. The log
-time of every message equals its stamp (ns of the cell's clock, the clock the cameras and robots share);
-messages are written in log-time order, one stitch at a time, and the file is flushed after each stitch
-(a crash loses at most the stitch in progress; :func:`read_reproduction` reads a file cut off like that
-and says so).
+file (tested). :class:`ReproductionWriter` writes it,
+:func:`~visuoteach.experiments.reproduction_read.read_reproduction` reads it back. The log time of every
+message equals its stamp (ns of the cell's clock, the clock the cameras and robots share); messages are
+written in log-time order, one stitch at a time, and the file is flushed after each stitch (a crash loses
+at most the stitch in progress; the reader reads a file cut off like that and says so).
 
 Channels
 --------
@@ -51,7 +51,6 @@ from __future__ import annotations
 
 import json
 import math
-import struct
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -64,28 +63,28 @@ from rosbags.typesys.store import Typestore
 from scipy.spatial.transform import Rotation
 
 from visuoteach.control.executor import ExecutionResult, PrimitiveOutcome
-from visuoteach.demo.events import ToolEvent
 from visuoteach.demo.recording import TOOL_EVENT_MSG, TOOL_EVENT_TOPIC, TOOL_EVENT_TYPE
-from visuoteach.errors import DataNotFoundError, InvalidInputError, VisuoteachError
+from visuoteach.errors import InvalidInputError
 from visuoteach.geometry import se3
 
 __all__ = [
+    "METADATA_TOPIC",
+    "PRIMITIVES_TOPIC",
     "PRIMITIVE_OUTCOME_MSG",
     "PRIMITIVE_OUTCOME_TYPE",
+    "ROBOT_CHANNELS",
     "SCHEMA_NAME",
     "SCHEMA_VERSION",
+    "STITCHES_TOPIC",
     "STITCH_OUTCOME_MSG",
     "STITCH_OUTCOME_TYPE",
     "TRUTH_BODIES",
-    "PoseSeries",
     "PrimitiveRecord",
-    "ReproductionLog",
-    "ReproductionLogError",
     "ReproductionWriter",
-    "RobotLog",
     "primitive_records",
-    "read_reproduction",
     "robot_topics",
+    "truth_topic",
+    "typestore",
 ]
 
 SCHEMA_NAME = "visuoteach.reproduction"
@@ -95,8 +94,8 @@ PRIMITIVES_TOPIC = "/primitives"
 STITCHES_TOPIC = "/stitches"
 #: The ground-truth bodies, in the order of :func:`~visuoteach.experiments.sewing.run_stitches`' log.
 TRUTH_BODIES = ("needle", "mandrel", "driver_a", "driver_b")
-#: Per robot: channel key, topic suffix, frame (``{robot}`` is replaced).
-_ROBOT_CHANNELS = (
+#: Per robot: channel key, topic suffix, frame (``{robot}`` is replaced by the robot's name).
+ROBOT_CHANNELS = (
     ("measured", "tool/measured", "{robot}/base"),
     ("estimate", "tool/estimate", "cam"),
     ("reference", "tool/reference", "cam"),
@@ -157,24 +156,22 @@ _POSE = "geometry_msgs/msg/PoseStamped"
 _STRING = "std_msgs/msg/String"
 
 
-class ReproductionLogError(VisuoteachError, ValueError):
-    """A reproduction log is malformed or not one."""
-
-
 def robot_topics(robot: str) -> dict[str, str]:
     """The pose topics of a robot by channel key (``measured``, ``estimate``, ``reference``,
     ``command``, ``vision``)."""
-    return {key: f"/robots/{robot}/{suffix}" for key, suffix, _ in _ROBOT_CHANNELS}
+    return {key: f"/robots/{robot}/{suffix}" for key, suffix, _ in ROBOT_CHANNELS}
 
 
-def _truth_topic(body: str) -> str:
+def truth_topic(body: str) -> str:
+    """The ground-truth topic of ``body``: ``/truth/<body>/pose``."""
     return f"/truth/{body}/pose"
 
 
 _TYPESTORE: Typestore | None = None
 
 
-def _typestore() -> Typestore:
+def typestore() -> Typestore:
+    """The ROS 2 Jazzy type store of ``rosbags`` with the log's own messages registered."""
     global _TYPESTORE
     if _TYPESTORE is None:
         ts = get_typestore(Stores.ROS2_JAZZY)
@@ -294,7 +291,7 @@ class ReproductionWriter:
             raise InvalidInputError(f"reproduction log: record_rate_hz must be positive, got {record_rate_hz}")
         self.robots = tuple(robots)
         self.record_rate_hz = record_rate_hz
-        self._ts = _typestore()
+        self._ts = typestore()
         self._file = self.path.open("wb")
         self._w = Writer(self._file, compression=CompressionType.ZSTD)
         self._w.start(profile="ros2", library="visuoteach")
@@ -322,7 +319,7 @@ class ReproductionWriter:
                 self._channel(topic, _POSE)
                 self._last[f"{r}:{key}"] = (-math.inf, -math.inf)
         for body in TRUTH_BODIES:
-            self._channel(_truth_topic(body), _POSE)
+            self._channel(truth_topic(body), _POSE)
         self._last["truth"] = (-math.inf, -math.inf)
         for topic, typ in (
             (TOOL_EVENT_TOPIC, TOOL_EVENT_TYPE),
@@ -450,14 +447,14 @@ class ReproductionWriter:
             idx = self._new("truth", t, thin=True)
             for j, body in enumerate(TRUTH_BODIES):
                 T = np.stack([truth[i][1 + j] for i in idx]) if len(idx) else np.empty((0, 4, 4))
-                msgs += self._poses(_truth_topic(body), "world", t[idx], T)
+                msgs += self._poses(truth_topic(body), "world", t[idx], T)
         msgs.append(self._stitch_msg(stitch, t_s))
         self._write(msgs)
         self._w.flush()
         self._file.flush()
 
     def _frame(self, key: str, robot: str) -> str:
-        return next(f for k, _, f in _ROBOT_CHANNELS if k == key).format(robot=robot)
+        return next(f for k, _, f in ROBOT_CHANNELS if k == key).format(robot=robot)
 
     def _primitive_msg(self, rec: PrimitiveRecord) -> tuple[int, int, bytes]:
         o = rec.outcome
@@ -542,232 +539,3 @@ class ReproductionWriter:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-# -- reading -------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class PoseSeries:
-    """Poses over time on one channel: ``t`` (n,) in s, ``T`` (n, 4, 4), in frame ``frame``."""
-
-    t: NDArray[np.float64]
-    T: NDArray[np.float64]
-    frame: str
-
-    def __len__(self) -> int:
-        return len(self.t)
-
-
-@dataclass(frozen=True)
-class RobotLog:
-    """One robot's channels (see the module docstring)."""
-
-    measured: PoseSeries
-    estimate: PoseSeries
-    reference: PoseSeries
-    command: PoseSeries
-    vision: PoseSeries
-
-
-@dataclass(frozen=True)
-class ReproductionLog:
-    """A reproduction log read back.
-
-    Attributes
-    ----------
-    metadata : dict
-    robots : dict of str to RobotLog
-    truth : dict of str to PoseSeries
-        By body (:data:`TRUTH_BODIES`), world frame.
-    jaw_events : tuple of ToolEvent
-        The jaw commands, by tool name, in time order.
-    primitives : tuple of PrimitiveRecord
-        In the order run.
-    stitches : tuple of StitchOutcome
-    truncated : bool
-        The file has no footer (the writer died); it was read up to its last complete record.
-    """
-
-    metadata: dict[str, Any]
-    robots: dict[str, RobotLog]
-    truth: dict[str, PoseSeries]
-    jaw_events: tuple[ToolEvent, ...]
-    primitives: tuple[PrimitiveRecord, ...]
-    stitches: tuple[Any, ...]
-    truncated: bool
-
-    def commanded_tool(self, robot: str) -> PoseSeries:
-        """Robot ``robot``'s flange commands as tool poses, ``T_base_ee @ T_ee_tool`` (its base frame): to
-        compare with ``robots[robot].measured``."""
-        T_ee_tool = np.asarray(self.metadata["robots"][robot]["T_ee_tool"], dtype=float)
-        c = self.robots[robot].command
-        return PoseSeries(c.t, c.T @ T_ee_tool, c.frame)
-
-    def servo_errors(self, robot: str) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-        """Per logged tick of ``robot``: times (s), the servo's error (its estimate against the reference,
-        m) and the true one (the simulator's tool position against the reference, m; the truth at the
-        nearest tick, through the true camera pose of the metadata; NaN without truth).
-
-        Both include the approach to each primitive's first pose, where the reference waits.
-        """
-        rl = self.robots[robot]
-        believed = se3.translation_distance(rl.estimate.T, rl.reference.T)
-        truth = self.truth.get(str(self.metadata["robots"][robot]["tool"]))
-        if truth is None or len(truth) == 0 or len(rl.reference) == 0:
-            return rl.reference.t, believed, np.full(len(rl.reference), np.nan)
-        T_cam_world = se3.inv(np.asarray(self.metadata["truth"]["T_world_cam"], dtype=float))
-        j = np.clip(np.searchsorted(truth.t, rl.reference.t), 1, len(truth) - 1)
-        j -= (rl.reference.t - truth.t[j - 1]) <= (truth.t[j] - rl.reference.t)  # the nearer (the earlier on a tie)
-        true = se3.translation_distance(rl.reference.T, T_cam_world @ truth.T[j])
-        return rl.reference.t, believed, true
-
-
-def _messages(path: Path):
-    """Yield ``(topic, data)`` in file order; returns (as StopIteration's value) whether it was cut off."""
-    from mcap.exceptions import McapError
-    from mcap.records import Channel, Footer, Message
-    from mcap.stream_reader import StreamReader
-
-    channels: dict[int, str] = {}
-    complete = False
-    with path.open("rb") as f:
-        try:
-            for rec in StreamReader(f, validate_crcs=False).records:
-                if isinstance(rec, Channel):
-                    channels[rec.id] = rec.topic
-                elif isinstance(rec, Message):
-                    yield channels[rec.channel_id], rec.data
-                elif isinstance(rec, Footer):
-                    complete = True
-        except (McapError, EOFError, struct.error, ValueError, KeyError):
-            pass  # a cut-off tail: everything before the damaged record has been read
-    return not complete
-
-
-def _stamp(s) -> float:
-    return (s.sec * 1_000_000_000 + s.nanosec) / 1e9
-
-
-def read_reproduction(path: str | Path) -> ReproductionLog:
-    """Read a reproduction log written by :class:`ReproductionWriter`.
-
-    Raises
-    ------
-    DataNotFoundError
-        No such file.
-    ReproductionLogError
-        No ``/metadata`` of this schema, or a malformed message; the message names the file.
-    """
-    from visuoteach.experiments.sewing import StitchOutcome
-    from visuoteach.sim import StitchResult
-
-    path = Path(path)
-    if not path.is_file():
-        raise DataNotFoundError(f"reproduction log {path}: no such file")
-    ts = _typestore()
-    meta: dict[str, Any] | None = None
-    poses: dict[str, list[tuple[float, list[float], str]]] = {}
-    events: list[ToolEvent] = []
-    prims: list[PrimitiveRecord] = []
-    stitches: list[StitchOutcome] = []
-    gen = _messages(path)
-    truncated = False
-    try:
-        while True:
-            try:
-                topic, data = next(gen)
-            except StopIteration as stop:
-                truncated = bool(stop.value)
-                break
-            if topic == METADATA_TOPIC:
-                meta = json.loads(ts.deserialize_cdr(data, _STRING).data)
-            elif topic == TOOL_EVENT_TOPIC:
-                m = ts.deserialize_cdr(data, TOOL_EVENT_TYPE)
-                events.append(ToolEvent(_stamp(m.stamp), m.tool, "closed" if m.state else "open"))
-            elif topic == PRIMITIVES_TOPIC:
-                prims.append(_primitive(ts.deserialize_cdr(data, PRIMITIVE_OUTCOME_TYPE)))
-            elif topic == STITCHES_TOPIC:
-                stitches.append(_stitch(ts.deserialize_cdr(data, STITCH_OUTCOME_TYPE), StitchOutcome, StitchResult))
-            else:
-                m = ts.deserialize_cdr(data, _POSE)
-                p, q = m.pose.position, m.pose.orientation
-                poses.setdefault(topic, []).append(
-                    (_stamp(m.header.stamp), [p.x, p.y, p.z, q.x, q.y, q.z, q.w], m.header.frame_id)
-                )
-    except (json.JSONDecodeError, AssertionError, IndexError, KeyError, ValueError, struct.error) as exc:
-        raise ReproductionLogError(f"reproduction log {path}: malformed message ({type(exc).__name__}: {exc})") from exc
-    if meta is None or meta.get("schema") != SCHEMA_NAME:
-        raise ReproductionLogError(f"reproduction log {path}: no /metadata of schema {SCHEMA_NAME!r}")
-    if meta.get("version") != SCHEMA_VERSION:
-        raise ReproductionLogError(
-            f"reproduction log {path}: version {meta.get('version')}, this code reads {SCHEMA_VERSION}"
-        )
-
-    def series(topic: str, frame: str) -> PoseSeries:
-        rows = sorted(poses.get(topic, []), key=lambda r: r[0])
-        if not rows:
-            return PoseSeries(np.empty(0), np.empty((0, 4, 4)), frame)
-        v = np.array([r[1] for r in rows])
-        return PoseSeries(np.array([r[0] for r in rows]), se3.from_quat(v[:, 3:], v[:, :3]), rows[0][2])
-
-    robots = {
-        r: RobotLog(**{key: series(robot_topics(r)[key], f.format(robot=r)) for key, _, f in _ROBOT_CHANNELS})
-        for r in meta.get("robot_names", [])
-    }
-    truth = {b: series(_truth_topic(b), "world") for b in TRUTH_BODIES}
-    events.sort(key=lambda e: e.t)
-    return ReproductionLog(meta, robots, truth, tuple(events), tuple(prims), tuple(stitches), truncated)
-
-
-def _primitive(m) -> PrimitiveRecord:
-    robots = list(m.robots)
-    o = PrimitiveOutcome(
-        name=m.name,
-        ok=bool(m.ok),
-        reason=m.reason or None,
-        detail=m.detail,
-        robot=m.robot or None,
-        t_start=float(m.t_start_s),
-        t_end=float(m.t_end_s),
-        hold_s=float(m.hold_s),
-        final_error_m=dict(zip(robots, m.final_error_m.tolist(), strict=True)),
-        final_error_rad=dict(zip(robots, m.final_error_rad.tolist(), strict=True)),
-        max_tracking_error_m=dict(zip(robots, m.max_tracking_error_m.tolist(), strict=True)),
-        n_frames=dict(zip(robots, [int(n) for n in m.n_frames], strict=True)),
-        settled=bool(m.settled),
-    )
-    true = dict(zip(robots, m.true_final_error_m.tolist(), strict=True))
-    return PrimitiveRecord(int(m.stitch), int(m.index), o, true)
-
-
-def _stitch(m, StitchOutcome, StitchResult):
-    check = None
-    if m.check_run:
-        check = StitchResult(
-            success=bool(m.check_success),
-            reason=m.check_reason or None,
-            pair_index=int(m.pair),
-            detail=m.check_detail,
-            entry_offset_m=tuple(float(x) for x in m.check_entry_offset_m),
-            exit_offset_m=tuple(float(x) for x in m.check_exit_offset_m),
-            t_entry=float(m.check_t_entry),
-            t_exit=float(m.check_t_exit),
-            min_clearance_m=float(m.check_min_clearance_m),
-            handover_offsets_m=tuple(float(x) for x in m.check_handover_offsets_m),
-        )
-    return StitchOutcome(
-        index=int(m.index),
-        pair=int(m.pair),
-        success=bool(m.success),
-        reason=m.reason or None,
-        detail=m.detail,
-        failed_primitive=m.failed_primitive or None,
-        cycle_time_s=float(m.cycle_time_s),
-        primitive_durations_s=tuple(float(x) for x in m.primitive_durations_s),
-        seeds=json.loads(m.seeds_json),
-        grasp_offset_rad=(float(m.grasp_slip_rad), float(m.grasp_tilt_rad)),
-        grasp_source=m.grasp_source,
-        check=check,
-        max_tracking_error_m=dict(zip(list(m.robots), m.max_tracking_error_m.tolist(), strict=True)),
-    )
