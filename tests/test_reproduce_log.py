@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from visuoteach.control.executor import ExecutionResult, Measurements, PrimitiveOutcome, Trace
-from visuoteach.errors import DataNotFoundError
+from visuoteach.errors import DataNotFoundError, InvalidInputError
 from visuoteach.experiments.reproduction_log import (
     TRUTH_BODIES,
     PrimitiveRecord,
@@ -267,7 +267,12 @@ def test_bad_files_are_named_errors(tmp_path):
         read_reproduction(other)
     with ReproductionWriter(tmp_path / "x.mcap", ROBOTS, META):
         pass
-    with pytest.raises(Exception, match="already exists"):
+    with pytest.raises(InvalidInputError, match="already exists"):
         ReproductionWriter(tmp_path / "x.mcap", ROBOTS, META)
+    with pytest.raises(InvalidInputError, match="topic tokens"):
+        ReproductionWriter(tmp_path / "y.mcap", ["arm A"], META)
+    with pytest.raises(InvalidInputError, match="time must be finite"):
+        ReproductionWriter(tmp_path / "z.mcap", ROBOTS, META, t_start_s=-1.0)
+    assert not (tmp_path / "y.mcap").exists() and not (tmp_path / "z.mcap").exists()
     assert read_reproduction(tmp_path / "x.mcap").primitives == ()
     assert isinstance(PrimitiveRecord(0, 0, _outcome("1: x", 0.0, 1.0)).true_final_error_m, dict)

@@ -51,6 +51,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -153,6 +154,7 @@ float64 check_min_clearance_m
 float64[] check_handover_offsets_m
 """
 _POSE = "geometry_msgs/msg/PoseStamped"
+_TOPIC_TOKEN = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
 _STRING = "std_msgs/msg/String"
 
 
@@ -289,8 +291,19 @@ class ReproductionWriter:
             raise InvalidInputError(f"reproduction log {self.path}: already exists, not overwriting")
         if record_rate_hz is not None and not record_rate_hz > 0:
             raise InvalidInputError(f"reproduction log: record_rate_hz must be positive, got {record_rate_hz}")
+        bad = [r for r in robots if not (isinstance(r, str) and _TOPIC_TOKEN.fullmatch(r))]
+        if bad or not robots:
+            raise InvalidInputError(
+                f"reproduction log: robot names {bad} cannot be ROS topic tokens (letters, digits, '_')"
+            )
         self.robots = tuple(robots)
         self.record_rate_hz = record_rate_hz
+        meta = {"schema": SCHEMA_NAME, "version": SCHEMA_VERSION, **_jsonable(dict(metadata))}
+        meta["record_rate_hz"] = record_rate_hz
+        meta["robot_names"] = list(self.robots)
+        self.metadata = meta
+        meta_json = json.dumps(meta, default=str)  # before the file exists: a failure leaves nothing behind
+        ns = _ns(t_start_s)
         self._ts = typestore()
         self._file = self.path.open("wb")
         self._w = Writer(self._file, compression=CompressionType.ZSTD)
@@ -327,13 +340,8 @@ class ReproductionWriter:
             (STITCHES_TOPIC, STITCH_OUTCOME_TYPE),
         ):
             self._channel(topic, typ)
-        meta = {"schema": SCHEMA_NAME, "version": SCHEMA_VERSION, **_jsonable(dict(metadata))}
-        meta["record_rate_hz"] = record_rate_hz
-        meta["robot_names"] = list(self.robots)
-        self.metadata = meta
-        ns = _ns(t_start_s)
         cid = self._channel(METADATA_TOPIC, _STRING)
-        self._write([(ns, cid, self._ts.serialize_cdr(T[_STRING](data=json.dumps(meta, default=str)), _STRING))])
+        self._write([(ns, cid, self._ts.serialize_cdr(T[_STRING](data=meta_json), _STRING))])
 
     def _channel(self, topic: str, typ: str) -> int:
         if topic not in self._channels:
