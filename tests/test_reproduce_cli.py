@@ -122,6 +122,9 @@ def test_the_log_reads_back_as_the_command_reported(servo_run):
     if not st.success:
         assert st.reason in text and f"stitch 1 (pair {st.pair}): failed" in text
     assert f"wrote {out / 'reproduction.mcap'}" in text
+    frames = sum(r.outcome.duration_s for r in log.primitives) * 10.0  # the 10 Hz cameras
+    shares = [f"{r} {sum(p.outcome.n_frames[r] for p in log.primitives) / frames:.0%}" for r in ("A", "B")]
+    assert f"vision poses fused per camera frame: {', '.join(shares)}" in text
     assert log.metadata["servo"] is True and log.metadata["task_model"].endswith("task.json")
     assert log.metadata["command"] == "visuoteach reproduce"
     assert log.metadata["options"]["seed"] == 3 and log.metadata["options"]["no_servo"] is False
@@ -180,6 +183,7 @@ def test_open_loop_replays_through_the_registration_without_vision(open_loop_run
     st = summary["per_stitch"][0]
     assert code == (EXIT_OK if st["success"] else EXIT_FAILED), text
     assert log.metadata["servo"] is False and "stitches succeeded open loop" in text
+    assert "vision poses fused" not in text
     for r in ("A", "B"):
         rl = log.robots[r]
         assert len(rl.vision) == 0 and all(p.outcome.n_frames[r] == 0 for p in log.primitives)

@@ -174,6 +174,11 @@ def reproduce(
     summary["setup"] = vars(setup)
     summary_path.write_text(json.dumps(summary, indent=1, default=float))
     _print_table(run, [p.label for p in model.primitives])
+    if not no_servo and run.primitives:
+        # The share of camera frames whose pose of each robot's tool the filter fused (vision's health).
+        frames = sum(p.outcome.duration_s for p in run.primitives) * camera_rate
+        shares = [f"{r} {sum(p.outcome.n_frames.get(r, 0) for p in run.primitives) / frames:.0%}" for r in ("A", "B")]
+        console.print(f"vision poses fused per camera frame: {', '.join(shares)}", highlight=False, markup=False)
     sts = run.result.stitches
     ok = sum(s.success for s in sts)
     n_prim = len(model.primitives)

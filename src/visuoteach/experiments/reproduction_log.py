@@ -61,7 +61,6 @@ import numpy as np
 from numpy.typing import NDArray
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
-from scipy.spatial.transform import Rotation
 
 from visuoteach.control.executor import ExecutionResult, PrimitiveOutcome
 from visuoteach.demo.recording import TOOL_EVENT_MSG, TOOL_EVENT_TOPIC, TOOL_EVENT_TYPE
@@ -358,7 +357,7 @@ class ReproductionWriter:
         if len(t) == 0:
             return []
         cid = self._channels[topic]
-        q = Rotation.from_matrix(T[:, :3, :3]).as_quat()  # (x, y, z, w), one call for the whole series
+        q = se3.to_quat(T)  # (x, y, z, w), w >= 0: one call for the whole series
         out = []
         for ti, Ti, qi in zip(t.tolist(), T[:, :3, 3].tolist(), q.tolist(), strict=True):
             ns = _ns(ti)
