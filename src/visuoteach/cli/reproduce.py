@@ -23,8 +23,8 @@ from visuoteach.errors import InvalidInputError
 
 #: Exit codes (documented in ``--help`` and the README).
 EXIT_OK = 0  # every stitch succeeded
-EXIT_ERROR = 1  # an error: bad input file, unwritable output, ... (one line on stderr)
-EXIT_USAGE = 2  # bad command line
+EXIT_ERROR = 1  # an error: bad input file, unwritable output, ... (one line on stderr; as cli.main returns it)
+EXIT_USAGE = 2  # bad command line (as cli.main returns it)
 EXIT_FAILED = 3  # the reproduction ran to its end, and a stitch failed (an aborted primitive or the sewing check)
 
 CELLS = ("sim",)
