@@ -21,9 +21,15 @@ def test_ratio_rules_and_overlap():
     mm = 1e-3
     v_t = np.array([20, 20, 7, 7, 3, 3, 20]) * mm
     v_r = np.array([0.15, 0.3, 0.15, 0.3, 0.15, 0.3, 0.05])
-    # 20 mm: fast; 0.3 rad: fast; 7 mm & 0.15: between; 3 mm: slow; 0.05 rad with 20 mm: both apply ->
-    # the slowest (2) wins.
-    np.testing.assert_array_equal(sampling_ratio(v_t, v_r), [0.5, 0.5, 1, 0.5, 2, 2, 2])
+    # 20 mm: fast; 0.3 rad: fast; 7 mm & 0.15: between; 3 mm with 0.15 rad: the rotation did not agree ->
+    # between; a spread above a fast threshold -> fast, whatever the other (the default, "agreement")...
+    np.testing.assert_array_equal(sampling_ratio(v_t, v_r), [0.5, 0.5, 1, 0.5, 1, 0.5, 0.5])
+    np.testing.assert_array_equal(sampling_ratio([3 * mm], [0.05]), [2.0])  # agreed in both: slow
+    # ... or, reading the paper's "or" for the slow case, the slowest that applies.
+    slowest = SpeedThresholds(overlap="slowest")
+    np.testing.assert_array_equal(sampling_ratio(v_t, v_r, slowest), [0.5, 0.5, 1, 0.5, 2, 2, 2])
+    with pytest.raises(InvalidInputError, match="overlap"):
+        SpeedThresholds(overlap="fastest")
     th = SpeedThresholds(
         fast_translation_m=0.03, fast_rotation_rad=0.5, slow_translation_m=0.001, slow_rotation_rad=0.01
     )
@@ -36,7 +42,8 @@ def test_schedule_slowest_over_tools_and_smooth():
     s = np.linspace(0, 1, 401)
     fast = (np.full_like(s, 0.02), np.full_like(s, 0.3))
     vt_b = np.where(s < 0.5, 0.02, 0.002)
-    sched = speed_schedule(s, [fast, (vt_b, np.full_like(s, 0.3))], demo_duration_s=4.0)
+    vr_b = np.where(s < 0.5, 0.3, 0.05)
+    sched = speed_schedule(s, [fast, (vt_b, vr_b)], demo_duration_s=4.0)
     np.testing.assert_array_equal(sched.ratio, np.where(s < 0.5, 0.5, 2.0))
     # Duration: half at 0.5, half at 2 (up to the smoothing) of 4 s.
     assert sched.duration_s == pytest.approx(4.0 * (0.5 * 0.5 + 0.5 * 2.0), rel=0.01)
@@ -47,7 +54,7 @@ def test_schedule_slowest_over_tools_and_smooth():
     s2 = np.linspace(0, 1, 801)
     vt2 = np.where(s2 < 0.5, 0.02, 0.002)
     f2 = (np.full_like(s2, 0.02), np.full_like(s2, 0.3))
-    sched2 = speed_schedule(s2, [f2, (vt2, np.full_like(s2, 0.3))], demo_duration_s=4.0)
+    sched2 = speed_schedule(s2, [f2, (vt2, np.where(s2 < 0.5, 0.3, 0.05))], demo_duration_s=4.0)
     jump2 = np.abs(np.diff(np.diff(s2) / np.diff(sched2.tau_s))).max()
     assert jump2 < 0.6 * jump  # halves with the step: continuous, not a jump
     assert np.abs(np.diff(sched.ratio)).max() == 1.5  # while the raw ratio steps

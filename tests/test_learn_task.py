@@ -51,7 +51,7 @@ def test_sewing_model(sewing):
         assert s[0] < 0.02 and s[-1] > 0.98 and x.shape == (len(s), 6)
     for p in model.primitives:
         assert set(np.unique(p.schedule.ratio)) <= {0.5, 1.0, 2.0}
-        assert p.schedule.duration_s >= 0.5 * p.demo_duration_s
+        assert p.schedule.duration_s >= 0.5 * p.demo_duration_s - 1e-9  # all of it fast at most
 
 
 def test_timed_reference_and_file_round_trip(sewing, tmp_path):

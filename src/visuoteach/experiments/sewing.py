@@ -28,7 +28,7 @@ recorded in the result.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -533,7 +533,9 @@ def run_stitches(
     for a in ("A", "B"):
         r = session.robots[a]
         grasp = nominal_grasp(needle, a)
-        rolls[a] = flange_roll_range(reference, a, r.T_ee_tool, grasp)
+        tool = {"A": "driver_a", "B": "driver_b"}[a]
+        learnt = {k: p.streams[tool].T_tool_subject for k, p in enumerate(model.primitives) if tool in p.streams}
+        rolls[a] = flange_roll_range(reference, a, r.T_ee_tool, grasp, learnt)
         q_home[a] = task_start_q(r, reference, grasp, q_home[a], rolls[a])
     if cfg.fault == "joint_limit":
         # Joint 7 started where the insert's roll drives it through its limit.
@@ -711,21 +713,27 @@ def task_start_q(
 
 
 def flange_roll_range(
-    reference, robot: str, T_ee_tool: NDArray[np.float64], grasp: NDArray[np.float64]
+    reference,
+    robot: str,
+    T_ee_tool: NDArray[np.float64],
+    grasp: NDArray[np.float64],
+    grasps: Mapping[int, NDArray[np.float64]] | None = None,
 ) -> tuple[float, float]:
     """The lowest and highest cumulative roll of a robot's flange about its own axis over a task, from
     its start (rad): what its last joint must have room for.
 
-    The flange poses are the reference's tool targets (object targets through the nominal ``grasp``);
-    the roll is the sum of the relative rotations' components about the flange's ``z``.
+    The flange poses are the reference's tool targets (object targets through the grasp: ``grasps[k]``
+    in primitive ``k`` when given, e.g. the learnt ones, else the nominal ``grasp``); the roll is the sum
+    of the relative rotations' components about the flange's ``z``.
     """
     rolls = [0.0]
     T_prev = None
-    for prim in reference.primitives:
+    for k, prim in enumerate(reference.primitives):
+        g = grasp if grasps is None else grasps.get(k, grasp)
         for tr in prim.tracks:
             if tr.robot != robot or tr.static:
                 continue
-            T = tr.T_frame_target if tr.target == "tool" else tr.T_frame_target @ se3.inv(grasp)
+            T = tr.T_frame_target if tr.target == "tool" else tr.T_frame_target @ se3.inv(g)
             T_fl = T @ se3.inv(T_ee_tool)
             seq = T_fl if T_prev is None else np.concatenate([T_prev[None], T_fl])
             dR = np.swapaxes(seq[:-1, :3, :3], 1, 2) @ seq[1:, :3, :3]

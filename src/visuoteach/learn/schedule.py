@@ -10,8 +10,12 @@ three coordinates are the position in metres and last three the rotation vector 
 The sampling-rate ratio ``r`` (reproduction samples per demonstration sample) follows the paper:
 ``r = 0.5`` where ``v_t > 10 mm`` or ``v_r > 0.2 rad`` (end-point driven: down-sample, the robot moves
 faster), ``r = 2`` where ``v_t < 5 mm`` or ``v_r < 0.1 rad`` (contact driven: slow down), ``r = 1``
-otherwise. The paper's cases overlap (a small ``v_t`` with a large ``v_r``); here the slowest ratio that
-applies wins (accuracy first). Each tool gets its own schedule (its trajectory is relative to the object
+otherwise. The paper's cases overlap (a small ``v_t`` with a large ``v_r``, or the reverse). With
+``overlap="agreement"`` (the default) a sample is contact driven only where the demonstrations agreed in
+both (``v_t < 5 mm`` and ``v_r < 0.1 rad``) and end-point driven where they varied in either: a hand
+carrying a tool through free space varies in position by centimetres while keeping its orientation to a
+few degrees, and reading the paper's "or" for the slow case would play every such move slowly.
+``overlap="slowest"`` takes the slowest ratio that applies (accuracy first, the cycle slower). Each tool gets its own schedule (its trajectory is relative to the object
 or the task frame, so it may run at its own rate inside a primitive); for lock-step playback of a
 primitive the slowest ratio over its moving tools is taken at each phase. The thresholds are
 :class:`SpeedThresholds`.
@@ -43,12 +47,15 @@ class SpeedThresholds:
     fast_rotation_rad: float = 0.2
     slow_translation_m: float = 0.005
     slow_rotation_rad: float = 0.1
+    overlap: str = "agreement"
 
     def __post_init__(self) -> None:
         if not (0 < self.slow_translation_m <= self.fast_translation_m) or not (
             0 < self.slow_rotation_rad <= self.fast_rotation_rad
         ):
             raise InvalidInputError(f"speed thresholds: need 0 < slow <= fast, got {self}")
+        if self.overlap not in ("agreement", "slowest"):
+            raise InvalidInputError(f"speed thresholds: overlap must be agreement or slowest, got {self.overlap!r}")
 
 
 DEFAULT_THRESHOLDS = SpeedThresholds()
@@ -65,12 +72,18 @@ def spread(cov: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.fl
 def sampling_ratio(
     v_t: NDArray[np.float64], v_r: NDArray[np.float64], thresholds: SpeedThresholds | None = None
 ) -> NDArray[np.float64]:
-    """The paper's ratio r in {0.5, 1, 2} per sample, the slowest applicable (see the module docstring)."""
+    """The paper's ratio r in {0.5, 1, 2} per sample, overlaps resolved by ``thresholds.overlap`` (see the
+    module docstring)."""
     thresholds = DEFAULT_THRESHOLDS if thresholds is None else thresholds
     v_t, v_r = np.asarray(v_t, dtype=float), np.asarray(v_r, dtype=float)
     r = np.ones(np.broadcast(v_t, v_r).shape)
-    r[(v_t > thresholds.fast_translation_m) | (v_r > thresholds.fast_rotation_rad)] = 0.5
-    r[(v_t < thresholds.slow_translation_m) | (v_r < thresholds.slow_rotation_rad)] = 2.0
+    fast = (v_t > thresholds.fast_translation_m) | (v_r > thresholds.fast_rotation_rad)
+    if thresholds.overlap == "slowest":
+        r[fast] = 0.5
+        r[(v_t < thresholds.slow_translation_m) | (v_r < thresholds.slow_rotation_rad)] = 2.0
+    else:
+        r[(v_t < thresholds.slow_translation_m) & (v_r < thresholds.slow_rotation_rad)] = 2.0
+        r[fast] = 0.5
     return r
 
 

@@ -507,6 +507,7 @@ def _to_json(m: TaskModel) -> dict[str, Any]:
             "fast_rotation_rad": th.fast_rotation_rad,
             "slow_translation_m": th.slow_translation_m,
             "slow_rotation_rad": th.slow_rotation_rad,
+            "overlap": th.overlap,
         },
         "sources": list(m.sources),
         "primitives": prims,
