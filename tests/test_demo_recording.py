@@ -11,7 +11,14 @@ from mcap_ros2.decoder import DecoderFactory
 from scipy.spatial.transform import Rotation
 
 from visuoteach.demo import ToolEvent
-from visuoteach.demo.recording import Recorder, RecordingError, pose_topic, read_recording
+from visuoteach.demo.recording import (
+    Recorder,
+    RecordingError,
+    pose_topic,
+    quality_topic,
+    read_recording,
+    read_tool_poses,
+)
 from visuoteach.errors import InvalidInputError
 from visuoteach.geometry import se3
 from visuoteach.vision.records import ToolPose
@@ -58,7 +65,10 @@ def test_readable_by_mcap_ros2(tmp_path, rng):
             f, decoder_factories=[DecoderFactory()]
         ).iter_decoded_messages():
             topics.setdefault(channel.topic, []).append(decoded)
-    assert set(topics) == {"/metadata", pose_topic("A"), pose_topic("B"), "/tool_events"}
+    assert set(topics) == {
+        "/metadata", pose_topic("A"), pose_topic("B"), quality_topic("A"), quality_topic("B"), "/tool_events"
+    }  # fmt: skip
+    assert json.loads(topics["/metadata"][0].data)["version"] == 2
     assert json.loads(topics["/metadata"][0].data)["tools"] == ["A", "B"]
     p = topics[pose_topic("A")][5]
     assert p.header.frame_id == "cam"
@@ -66,6 +76,12 @@ def test_readable_by_mcap_ros2(tmp_path, rng):
     q = [p.pose.orientation.x, p.pose.orientation.y, p.pose.orientation.z, p.pose.orientation.w]
     np.testing.assert_allclose(se3.from_quat(q), se3.make(TA[5, :3, :3]), atol=1e-12)
     assert topics["/tool_events"][0].tool == "B" and topics["/tool_events"][0].state == 1
+    # Our quality message decodes from the schema stored in the file: one per pose written, lost included.
+    qa, qb = topics[quality_topic("A")], topics[quality_topic("B")]
+    assert len(qa) == len(qb) == 20 and len(topics[pose_topic("B")]) == 18
+    assert qa[5].status == 0 and qb[3].status == 2 and qb[4].status == 1  # detected, lost, tracked
+    assert (qa[5].stamp.sec, qa[5].stamp.nanosec) == (p.header.stamp.sec, p.header.stamp.nanosec)
+    assert np.all(np.isnan(qa[5].covariance)) and qa[5].n_corners == 0
     assert (tmp_path / "d1" / "metadata.yaml").is_file()
 
 
@@ -148,3 +164,84 @@ def test_quaternion_of_the_hot_path_matches_scipy(rng):
         ref = Rotation.from_matrix(Ri).as_quat(canonical=True)
         assert min(np.abs(q - ref).max(), np.abs(q + ref).max()) < 1e-12
         np.testing.assert_allclose(Rotation.from_quat(q).as_matrix(), Ri, atol=1e-12)
+
+
+def _quality_pose(rng, t, tool, T, status):
+    A = rng.normal(size=(6, 6))
+    return ToolPose(t, tool, T, status, covariance=A @ A.T * 1e-8, reprojection_rms_px=rng.uniform(0.05, 0.5),
+                    n_corners=int(rng.integers(4, 40)))  # fmt: skip
+
+
+def test_tool_pose_quality_round_trips(tmp_path, rng):
+    T = _poses(rng, 30)
+    written = []
+    with Recorder(tmp_path / "q", tools=["A", "B"]) as rec:
+        for i in range(30):
+            status = ("detected", "tracked", "lost")[i % 3]
+            a = _quality_pose(rng, 0.1 * i, "A", None if status == "lost" else T[i], status)
+            if status == "lost":
+                a = ToolPose(a.t, "A", None, "lost")
+            b = ToolPose(0.1 * i, "B", T[i], "detected")  # no covariance, RMS or corners
+            for p in (a, b):
+                rec.write_pose(p)
+            written.append(a)
+    back = read_tool_poses(tmp_path / "q")
+    assert list(back) == ["A", "B"] and len(back["A"]) == 30 and len(back["B"]) == 30
+    for w, r in zip(written, back["A"], strict=True):
+        assert r.tool == "A" and r.status == w.status and r.t == pytest.approx(w.t, abs=1e-9)
+        assert r.n_corners == w.n_corners
+        if w.status == "lost":
+            assert r.T_cam_tool is None and r.covariance is None and np.isnan(r.reprojection_rms_px)
+        else:
+            np.testing.assert_allclose(r.T_cam_tool, w.T_cam_tool, atol=1e-12)
+            np.testing.assert_array_equal(r.covariance, w.covariance)  # float64 bits, as written
+            assert r.reprojection_rms_px == w.reprojection_rms_px
+    assert all(r.covariance is None and r.status == "detected" and r.n_corners == 0 for r in back["B"])
+    # The demonstration view of the same file is unchanged: lost samples omitted.
+    assert len(read_recording(tmp_path / "q").times["A"]) == 20
+    with Recorder(tmp_path / "bad", tools=["A"]) as rec:
+        with pytest.raises(InvalidInputError, match=r"covariance .* not 6x6"):
+            rec.write_pose(ToolPose(0.0, "A", np.eye(4), "detected", covariance=np.eye(3)))
+        with pytest.raises(InvalidInputError, match="status 'seen'"):
+            rec.write_pose(ToolPose(0.0, "A", np.eye(4), "seen"))  # type: ignore[arg-type]
+
+
+def _write_version_1(path, T):
+    """A recording as version 1 wrote it (no quality topics), with rosbags directly."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    from visuoteach.demo.recording import typestore
+
+    ts = typestore()
+    Ty = ts.types
+    with Writer(path, version=8, storage_plugin=StoragePlugin.MCAP) as w:
+        meta = w.add_connection("/metadata", "std_msgs/msg/String", typestore=ts)
+        conn = w.add_connection(pose_topic("A"), "geometry_msgs/msg/PoseStamped", typestore=ts)
+        w.add_connection("/tool_events", "visuoteach_msgs/msg/ToolEvent", typestore=ts)
+        doc = json.dumps({"schema": "visuoteach.recording", "version": 1, "tools": ["A"], "task": "old"})
+        w.write(meta, 0, ts.serialize_cdr(Ty["std_msgs/msg/String"](data=doc), "std_msgs/msg/String"))
+        for i, Ti in enumerate(T):
+            q = Rotation.from_matrix(Ti[:3, :3]).as_quat()
+            ns = 100_000_000 * i
+            msg = Ty["geometry_msgs/msg/PoseStamped"](
+                header=Ty["std_msgs/msg/Header"](
+                    stamp=Ty["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9), frame_id="cam"
+                ),
+                pose=Ty["geometry_msgs/msg/Pose"](
+                    position=Ty["geometry_msgs/msg/Point"](x=Ti[0, 3], y=Ti[1, 3], z=Ti[2, 3]),
+                    orientation=Ty["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]),
+                ),
+            )
+            w.write(conn, ns, ts.serialize_cdr(msg, "geometry_msgs/msg/PoseStamped"))
+
+
+def test_version_1_files_still_read(tmp_path, rng):
+    T = _poses(rng, 12)
+    _write_version_1(tmp_path / "v1", T)
+    demo = read_recording(tmp_path / "v1")
+    assert demo.metadata["version"] == 1 and demo.metadata["task"] == "old"
+    np.testing.assert_allclose(demo.poses["A"], T, atol=1e-12)
+    back = read_tool_poses(tmp_path / "v1")["A"]
+    assert [p.status for p in back] == ["detected"] * 12
+    assert all(p.covariance is None and p.n_corners == 0 and np.isnan(p.reprojection_rms_px) for p in back)
+    np.testing.assert_allclose(np.array([p.T_cam_tool for p in back]), T, atol=1e-12)

@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from visuoteach.demo.recording import read_recording
+from visuoteach.demo.recording import read_recording, read_tool_poses
 from visuoteach.errors import DegenerateInputError, InvalidInputError
 from visuoteach.geometry import se3
 from visuoteach.vision import CameraModel, StereoRig, load_tools
@@ -107,6 +107,17 @@ def test_recording_matches_ground_truth(sequence, tmp_path):
         assert 0.0 < s.mean_reprojection_px < 1.0
     assert summary["driver_a"].n_tracked >= 5  # the blurred frames
     assert summary.unseen == ()
+    # Each pose's quality is in the file: one record per frame, the status, covariance, RMS and corners.
+    back = read_tool_poses(tmp_path / "poses.mcap")
+    for name in tools:
+        recs, s = back[name], summary[name]
+        assert len(recs) == N_FRAMES and sum(r.ok for r in recs) == s.n_pose
+        assert sum(r.status == "tracked" for r in recs) == s.n_tracked
+        ok = [r for r in recs if r.ok]
+        assert all(r.covariance.shape == (6, 6) and r.n_corners >= 4 for r in ok)
+        assert np.mean([r.reprojection_rms_px for r in ok]) == pytest.approx(s.mean_reprojection_px, rel=1e-9)
+        sig = np.array([np.sqrt(np.diag(r.covariance)[:3].sum()) for r in ok])
+        assert np.all((sig > 1e-6) & (sig < 5e-3)), name  # metres at the tool frame
 
 
 def test_a_tool_never_seen_is_left_out_of_the_recording(sequence, tmp_path):

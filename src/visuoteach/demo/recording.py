@@ -27,8 +27,28 @@ Topics
     ``header.stamp`` the capture time; the pose is ``T_cam_tool`` of
     :class:`visuoteach.vision.records.ToolPose`: ``position`` in metres, ``orientation`` a unit
     quaternion ``(x, y, z, w)``. **Lost samples are omitted**: a tool whose pose is unknown at a frame
-    writes nothing for that frame, so a gap in the topic is a gap in tracking. The log time of every
-    message equals its stamp (nanoseconds).
+    writes nothing on this topic for that frame, so a gap in the topic is a gap in tracking. The log time
+    of every message equals its stamp (nanoseconds).
+``/tools/<tool>/quality`` : ``visuoteach_msgs/msg/ToolPoseQuality`` (version 2)
+    One message per :class:`~visuoteach.vision.records.ToolPose` given to :meth:`Recorder.write_pose`,
+    lost ones included, with the same stamp as the pose it qualifies (a lost one has no pose message):
+    how the pose was obtained and how good it is. Registered in the bag's schema; its definition is
+    :data:`TOOL_POSE_QUALITY_MSG`::
+
+        uint8 DETECTED=0
+        uint8 TRACKED=1
+        uint8 LOST=2
+        builtin_interfaces/Time stamp   # capture time, as the pose's header.stamp
+        string tool                     # tool name
+        uint8 status                    # DETECTED, TRACKED or LOST (ToolPose.status)
+        float64[36] covariance          # 6x6 row-major, NaN-filled when not estimated (below)
+        float64 reprojection_rms_px     # RMS reprojection error of the corners used; NaN if unknown
+        uint32 n_corners                # corner observations used, over both cameras
+
+    The covariance is :attr:`ToolPose.covariance`: of the error ``se3.to_vec(inv(T_est) @ T_true)``,
+    translation (m) first then rotation (rad), **in the tool frame** (a perturbation on the right), not
+    the ROS ``PoseWithCovariance`` convention (which is why the pose topic stays a plain ``PoseStamped``).
+    :func:`read_tool_poses` joins the two topics back into ``ToolPose`` records.
 ``/tool_events`` : ``visuoteach_msgs/msg/ToolEvent``
     Jaw state changes (:class:`visuoteach.demo.events.ToolEvent`). Our one message of our own, registered
     in the bag's schema (``ros2msg`` encoding); its definition is :data:`TOOL_EVENT_MSG`::
@@ -39,9 +59,14 @@ Topics
         string tool                     # tool name, as in the tool file
         uint8 state                     # OPEN or CLOSED
 
+Versions
+--------
+Version 1 files have no ``/tools/<tool>/quality`` topics (nor lost samples at all); everything else is
+the same, and both versions read with :func:`read_recording` and :func:`read_tool_poses`.
+
 Metadata (JSON on ``/metadata``)
 --------------------------------
-``schema`` (``"visuoteach.recording"``) and ``version`` (1), then:
+``schema`` (``"visuoteach.recording"``) and ``version`` (2; 1 for files without quality topics), then:
 
 - ``tools`` (list of str, required): every tool of the demonstration; each must have a pose topic.
 - ``task`` (str), ``rig`` (str: camera rig or robot), ``date`` (ISO 8601 str).
@@ -92,15 +117,19 @@ __all__ = [
     "TOOL_EVENT_MSG",
     "TOOL_EVENT_TOPIC",
     "TOOL_EVENT_TYPE",
+    "TOOL_POSE_QUALITY_MSG",
+    "TOOL_POSE_QUALITY_TYPE",
     "Recorder",
     "RecordingError",
     "pose_topic",
+    "quality_topic",
     "read_recording",
+    "read_tool_poses",
     "typestore",
 ]
 
 SCHEMA_NAME = "visuoteach.recording"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 METADATA_TOPIC = "/metadata"
 TOOL_EVENT_TOPIC = "/tool_events"
 TOOL_EVENT_TYPE = "visuoteach_msgs/msg/ToolEvent"
@@ -111,6 +140,20 @@ builtin_interfaces/Time stamp
 string tool
 uint8 state
 """
+TOOL_POSE_QUALITY_TYPE = "visuoteach_msgs/msg/ToolPoseQuality"
+TOOL_POSE_QUALITY_MSG = """\
+uint8 DETECTED=0
+uint8 TRACKED=1
+uint8 LOST=2
+builtin_interfaces/Time stamp
+string tool
+uint8 status
+float64[36] covariance
+float64 reprojection_rms_px
+uint32 n_corners
+"""
+_STATUS_CODE = {"detected": 0, "tracked": 1, "lost": 2}
+_STATUS_NAME = {v: k for k, v in _STATUS_CODE.items()}
 _POSE_TYPE = "geometry_msgs/msg/PoseStamped"
 _TOPIC_TOKEN = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
 _STRING_TYPE = "std_msgs/msg/String"
@@ -125,15 +168,22 @@ def pose_topic(tool: str) -> str:
     return f"/tools/{tool}/pose"
 
 
+def quality_topic(tool: str) -> str:
+    """The pose-quality topic of ``tool``: ``/tools/<tool>/quality``."""
+    return f"/tools/{tool}/quality"
+
+
 _TYPESTORE: Typestore | None = None
 
 
 def typestore() -> Typestore:
-    """The ROS 2 Jazzy type store of ``rosbags`` with ``visuoteach_msgs/msg/ToolEvent`` registered."""
+    """The ROS 2 Jazzy type store of ``rosbags`` with our two messages (``visuoteach_msgs/msg/ToolEvent``,
+    ``visuoteach_msgs/msg/ToolPoseQuality``) registered."""
     global _TYPESTORE
     if _TYPESTORE is None:
         ts = get_typestore(Stores.ROS2_JAZZY)
         ts.register(get_types_from_msg(TOOL_EVENT_MSG, TOOL_EVENT_TYPE))
+        ts.register(get_types_from_msg(TOOL_POSE_QUALITY_MSG, TOOL_POSE_QUALITY_TYPE))
         _TYPESTORE = ts
     return _TYPESTORE
 
@@ -238,11 +288,16 @@ class Recorder:
         self._pose_conn = {
             tool: self._writer.add_connection(pose_topic(tool), _POSE_TYPE, typestore=self._ts) for tool in tools
         }
+        self._quality_conn = {
+            tool: self._writer.add_connection(quality_topic(tool), TOOL_POSE_QUALITY_TYPE, typestore=self._ts)
+            for tool in tools
+        }
         self._event_conn = self._writer.add_connection(TOOL_EVENT_TOPIC, TOOL_EVENT_TYPE, typestore=self._ts)
         T = self._ts.types
         self._Time, self._Header, self._Pose = T["builtin_interfaces/msg/Time"], T["std_msgs/msg/Header"], T[_POSE_TYPE]
         self._Point, self._Quat = T["geometry_msgs/msg/Point"], T["geometry_msgs/msg/Quaternion"]
         self._PoseMsg, self._Event = T["geometry_msgs/msg/Pose"], T[TOOL_EVENT_TYPE]
+        self._Quality = T[TOOL_POSE_QUALITY_TYPE]
         self._meta_written = False
         self._chunk_t0: float | None = None
         self._closed = False
@@ -268,17 +323,21 @@ class Recorder:
             self._chunk_t0 = t
 
     def write_pose(self, pose: ToolPose) -> None:
-        """Append a tool pose; a lost one (``not pose.ok``) is skipped (the format omits lost samples).
+        """Append a tool pose and its quality record; a lost one (``not pose.ok``) writes only the latter
+        (the pose topic omits lost samples).
 
         Raises
         ------
         InvalidInputError
-            For a tool not given at construction, a negative time, or a pose that is not a rigid
-            transform (NaN, wrong shape).
+            For a tool not given at construction, a negative time, a pose that is not a rigid transform
+            (NaN, wrong shape), or a covariance that is not 6x6.
         """
         if pose.tool not in self._pose_conn:
             raise InvalidInputError(f"recording {self.path}: pose for unknown tool {pose.tool!r} (tools {self.tools})")
         if not pose.ok:
+            ns = _stamp_ns(pose.t, f"recording {self.path}: pose of {pose.tool!r}")
+            self._before_write(pose.t, ns)
+            self._write_quality(pose, ns, "lost")
             return
         T = np.asarray(pose.T_cam_tool, dtype=float)
         if T.shape != (4, 4) or not np.isfinite(T).all() or np.abs(T[:3, :3].T @ T[:3, :3] - _EYE3).max() > 1e-6:
@@ -294,7 +353,33 @@ class Recorder:
             ),
         )
         self._writer.write(self._pose_conn[pose.tool], ns, self._ts.serialize_cdr(msg, _POSE_TYPE))
+        self._write_quality(pose, ns, pose.status)
         self.n_poses += 1
+
+    def _write_quality(self, pose: ToolPose, ns: int, status: str) -> None:
+        if status not in _STATUS_CODE:
+            raise InvalidInputError(
+                f"recording {self.path}: pose of {pose.tool!r} at t={pose.t:.6f} s has status {status!r},"
+                f" not one of {sorted(_STATUS_CODE)}"
+            )
+        if pose.covariance is None:
+            cov = np.full(36, np.nan)
+        else:
+            cov = np.asarray(pose.covariance, dtype=np.float64)
+            if cov.shape != (6, 6):
+                raise InvalidInputError(
+                    f"recording {self.path}: covariance of {pose.tool!r} at t={pose.t:.6f} s is {cov.shape}, not 6x6"
+                )
+            cov = cov.reshape(36)
+        msg = self._Quality(
+            stamp=self._time(ns),
+            tool=pose.tool,
+            status=_STATUS_CODE[status],
+            covariance=np.ascontiguousarray(cov),
+            reprojection_rms_px=float(pose.reprojection_rms_px),
+            n_corners=max(int(pose.n_corners), 0),
+        )
+        self._writer.write(self._quality_conn[pose.tool], ns, self._ts.serialize_cdr(msg, TOOL_POSE_QUALITY_TYPE))
 
     def _frame(self, tool: str) -> str:
         return str(self.metadata.get("pose_frames", {}).get(tool, "cam"))
@@ -380,35 +465,17 @@ def _messages(path: Path):
     return not complete
 
 
-def read_recording(path: str | Path):
-    """Read a recording into a :class:`~visuoteach.demo.demonstration.Demonstration`.
+def _read(path: Path):
+    """Everything in a recording file: (metadata, poses, qualities, events, truncated), checked.
 
-    Parameters
-    ----------
-    path : path
-        The bag directory, or its ``.mcap`` file.
-
-    Returns
-    -------
-    Demonstration
-        Poses per tool sorted by time, events in time order, the metadata; ``truncated`` is True when the
-        file lacks its footer (the writer died) and was read up to its last complete chunk.
-
-    Raises
-    ------
-    DataNotFoundError
-        If there is no such file.
-    RecordingError
-        If the file has no metadata, a listed tool has no poses, a pose holds NaN, or a pose topic or
-        event names a tool the metadata does not list; the message names the file.
+    ``poses[tool]``: list of (stamp ns, 7-vector position + quaternion xyzw); ``qualities[tool]``: list of
+    (stamp ns, status, covariance (36,), rms, n_corners).
     """
-    from visuoteach.demo.demonstration import Demonstration
-
-    path = Path(path)
     file = _mcap_file(path)
     ts = typestore()
     meta: dict[str, Any] | None = None
-    poses: dict[str, list[tuple[float, np.ndarray]]] = {}
+    poses: dict[str, list[tuple[int, np.ndarray]]] = {}
+    qualities: dict[str, list[tuple[int, str, np.ndarray, float, int]]] = {}
     events: list[ToolEvent] = []
     gen = _messages(file)
     truncated = False
@@ -431,35 +498,123 @@ def read_recording(path: str | Path):
             m = ts.deserialize_cdr(data, _POSE_TYPE)
             p, q = m.pose.position, m.pose.orientation
             v = np.array([p.x, p.y, p.z, q.x, q.y, q.z, q.w])
-            t = (m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec) / 1e9
+            ns = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
             tool = topic[len("/tools/") : -len("/pose")]
             if not np.all(np.isfinite(v)):
-                raise RecordingError(f"recording {path}: NaN pose for tool {tool!r} at t={t:.6f} s")
-            poses.setdefault(tool, []).append((t, v))
+                raise RecordingError(f"recording {path}: NaN pose for tool {tool!r} at t={ns / 1e9:.6f} s")
+            poses.setdefault(tool, []).append((ns, v))
+        elif topic.startswith("/tools/") and topic.endswith("/quality") and schema == TOOL_POSE_QUALITY_TYPE:
+            m = ts.deserialize_cdr(data, TOOL_POSE_QUALITY_TYPE)
+            ns = m.stamp.sec * 1_000_000_000 + m.stamp.nanosec
+            tool = topic[len("/tools/") : -len("/quality")]
+            if m.status not in _STATUS_NAME:
+                raise RecordingError(f"recording {path}: tool {tool!r} at t={ns / 1e9:.6f} s: status code {m.status}")
+            cov = np.array(m.covariance, dtype=float)
+            qualities.setdefault(tool, []).append(
+                (ns, _STATUS_NAME[m.status], cov, float(m.reprojection_rms_px), int(m.n_corners))
+            )
     if meta is None:
         raise RecordingError(f"recording {path}: no /metadata message (not a visuoteach recording?)")
     tools = meta.get("tools")
     if not isinstance(tools, list) or not tools:
         raise RecordingError(f"recording {path}: metadata has no 'tools' list")
-    for tool in poses:
+    for tool in list(poses) + list(qualities):
         if tool not in tools:
             raise RecordingError(f"recording {path}: pose topic for tool {tool!r} not listed in metadata {tools}")
     for ev in events:
         if ev.tool not in tools:
             raise RecordingError(f"recording {path}: event at t={ev.t:.3f} s for unknown tool {ev.tool!r}")
-    times, Ts = {}, {}
     for tool in tools:
         if tool not in poses:
             raise RecordingError(f"recording {path}: tool {tool!r} is listed in the metadata but has no poses")
-        rows = sorted(poses[tool], key=lambda r: r[0])
-        tt = np.array([r[0] for r in rows])
-        v = np.array([r[1] for r in rows])
-        norms = np.linalg.norm(v[:, 3:], axis=1)
+        rows = poses[tool]
+        norms = np.linalg.norm(np.array([r[1][3:] for r in rows]), axis=1)
         if np.any(norms < 0.5):
             raise RecordingError(f"recording {path}: tool {tool!r} has a non-unit quaternion")
-        times[tool] = tt
-        Ts[tool] = se3.from_quat(v[:, 3:] / norms[:, None], v[:, :3])
     events.sort(key=lambda e: e.t)
+    return meta, poses, qualities, events, truncated
+
+
+def _matrix(v: np.ndarray) -> np.ndarray:
+    """(n, 7) position + quaternion xyzw to (n, 4, 4) poses."""
+    v = np.atleast_2d(v)
+    return se3.from_quat(v[:, 3:] / np.linalg.norm(v[:, 3:], axis=1, keepdims=True), v[:, :3])
+
+
+def read_recording(path: str | Path):
+    """Read a recording into a :class:`~visuoteach.demo.demonstration.Demonstration`.
+
+    Parameters
+    ----------
+    path : path
+        The bag directory, or its ``.mcap`` file.
+
+    Returns
+    -------
+    Demonstration
+        Poses per tool sorted by time, events in time order, the metadata; ``truncated`` is True when the
+        file lacks its footer (the writer died) and was read up to its last complete chunk. The poses'
+        quality records are not part of a demonstration: :func:`read_tool_poses` gives them.
+
+    Raises
+    ------
+    DataNotFoundError
+        If there is no such file.
+    RecordingError
+        If the file has no metadata, a listed tool has no poses, a pose holds NaN, or a pose topic or
+        event names a tool the metadata does not list; the message names the file.
+    """
+    from visuoteach.demo.demonstration import Demonstration
+
+    path = Path(path)
+    meta, poses, _, events, truncated = _read(path)
+    times, Ts = {}, {}
+    for tool in meta["tools"]:
+        rows = sorted(poses[tool], key=lambda r: r[0])
+        times[tool] = np.array([r[0] for r in rows]) / 1e9
+        Ts[tool] = _matrix(np.array([r[1] for r in rows]))
     return Demonstration(
         times=times, poses=Ts, events=tuple(events), metadata=meta, source=str(path), truncated=truncated
     )
+
+
+def read_tool_poses(path: str | Path) -> dict[str, list[ToolPose]]:
+    """Read a recording's :class:`~visuoteach.vision.records.ToolPose` stream back, quality included.
+
+    Parameters
+    ----------
+    path : path
+        The bag directory, or its ``.mcap`` file.
+
+    Returns
+    -------
+    dict of str to list of ToolPose
+        Per tool of the metadata, in time order, every record written: status, covariance (None when it
+        was not estimated), reprojection RMS and corners used as written, lost records included (their
+        ``T_cam_tool`` None). A pose without a quality record (every pose of a version 1 file, which
+        recorded only poses that were not lost and not how they were obtained) comes back as
+        ``"detected"`` with no covariance, a NaN RMS and 0 corners.
+
+    Raises
+    ------
+    DataNotFoundError, RecordingError
+        As :func:`read_recording`.
+    """
+    path = Path(path)
+    meta, poses, qualities, _, _ = _read(path)
+    out: dict[str, list[ToolPose]] = {}
+    for tool in meta["tools"]:
+        by_ns = {ns: v for ns, v in poses[tool]}
+        records: list[tuple[int, ToolPose]] = []
+        for ns, status, cov, rms, n in qualities.get(tool, []):
+            cov_m = None if np.all(np.isnan(cov)) else cov.reshape(6, 6)
+            if status == "lost":
+                records.append((ns, ToolPose(ns / 1e9, tool, None, "lost", cov_m, rms, n)))
+            elif ns in by_ns:  # a pose whose message was cut off with the file's tail is left out
+                T = _matrix(by_ns.pop(ns))[0]
+                records.append((ns, ToolPose(ns / 1e9, tool, T, status, cov_m, rms, n)))
+        for ns, v in by_ns.items():
+            records.append((ns, ToolPose(ns / 1e9, tool, _matrix(v)[0], "detected")))
+        records.sort(key=lambda r: r[0])
+        out[tool] = [r[1] for r in records]
+    return out

@@ -5,10 +5,10 @@
 stream through :class:`~visuoteach.demo.recording.Recorder`, the project's one recording format (rosbag2
 bag with MCAP storage, documented in :mod:`visuoteach.demo.recording`): one
 ``geometry_msgs/PoseStamped`` topic ``/tools/<tool>/pose`` per tool, in ``cam`` (the left camera optical
-frame), stamped with the pair's capture time, lost frames omitted. It returns a :class:`TrackSummary`:
+frame), stamped with the pair's capture time, lost frames omitted; and beside it ``/tools/<tool>/quality``
+(every frame, lost ones included): each pose's status, 6x6 covariance, reprojection RMS and corners used,
+read back with :func:`~visuoteach.demo.recording.read_tool_poses`. It returns a :class:`TrackSummary`:
 per tool, the frames with a pose, the share of them detected or tracked, and the mean reprojection error.
-The format has no field for a pose's status, covariance or reprojection error (``PoseStamped`` carries
-the pose alone): those reach the file only as this summary does, not per pose.
 
 The recording's metadata (JSON on ``/metadata``) carries, besides ``tools``: ``rig`` (what the caller
 names it, e.g. the rig file), ``date``, ``source`` (``"vision.track"``), ``tracker`` (the
@@ -270,7 +270,7 @@ def track_stereo(
                 for pose in poses:  # a pair is recorded whole or not at all
                     tally.add(pose)
                     rec.write_pose(pose)
-                    if kept is not None and pose.ok:
+                    if kept is not None:
                         kept.append(pose)
                 n += 1
                 if kept is not None and all(tally.n_pose[t] for t in names):
@@ -301,7 +301,8 @@ def _rewrite_without(out: Path, seen: list[str], poses: list[ToolPose], meta: di
     try:
         with Recorder(tmp_dir / out.name, seen, metadata={**meta, "unseen_tools": list(unseen)}) as rec:
             for p in poses:
-                rec.write_pose(p)
+                if p.tool in seen:
+                    rec.write_pose(p)
         shutil.rmtree(out)
         (tmp_dir / out.name).rename(out)
     finally:
