@@ -53,8 +53,12 @@ def test_roi_detection_matches_whole_image(rng):
     lo, hi = px.min(0) - 15, px.max(0) + 15
     roi = {o.marker_id: o.corners for o in det.detect(img, [(int(lo[0]), int(lo[1]), int(hi[0]), int(hi[1]))])}
     assert set(roi) == set(full)
+    # The crops use their own threshold windows, so ArUco's corners may differ by its own precision
+    # (a pixel); aligned by ECC, as the tracker does, both give the same corners.
+    ecc = EccRefiner(blur_sigma_px=0.8)
     for i in full:
-        assert np.allclose(roi[i], full[i], atol=0.05)
+        assert np.allclose(roi[i], full[i], atol=1.5)
+        np.testing.assert_allclose(ecc.refine(img, i, roi[i])[0], ecc.refine(img, i, full[i])[0], atol=0.05)
     # A region away from the tool finds nothing.
     assert det.detect(img, [(0, 0, 60, 60)]) == []
 

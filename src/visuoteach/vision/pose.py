@@ -200,12 +200,15 @@ def refine_pose(
             lam *= 10
         if not step_ok:
             break
-        converged = cost - c_new < 1e-6 * max(cost, 1e-12) or np.max(np.abs(d)) < 1e-8
+        converged = cost - c_new < 1e-5 * max(cost, 1e-12) or np.max(np.abs(d)) < 1e-8
         T, cost = T_new, c_new
         lam = max(lam / 10, 1e-7)
-        r, J = prob.residuals(T, jacobian=True)
         if converged:
+            # The last step was tiny: the Jacobian before it serves the covariance (to first order in
+            # the step), the residuals are the step's own.
+            r = r_new
             break
+        r, J = prob.residuals(T, jacobian=True)
     m = len(r)
     dof = max(m - 6, 1)
     sigma2 = max(cost / dof, min_sigma_px**2)

@@ -13,6 +13,7 @@ or refused.
 
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 
 import cv2
@@ -87,8 +88,8 @@ class EccRefiner:
         *,
         blur_sigma_px: float = 1.1,
         margin_cells: float = 0.5,
-        max_iterations: int = 30,
-        eps: float = 1e-3,
+        max_iterations: int = 15,
+        eps: float = 5e-3,
     ) -> None:
         self.dictionary = dictionary
         self.cells = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary)).markerSize + 2
@@ -118,47 +119,59 @@ class EccRefiner:
             result is not a plausible marker (moved far, folded).
         """
         c0 = np.asarray(corners, float).reshape(4, 2)
-        d = c0[[1, 2, 3, 0]] - c0
-        side = float(np.sqrt((d * d).sum(1)).mean())
+        # Scalar work in plain Python: this runs for every marker of every frame, and numpy's per-call
+        # overhead on 4x2 arrays was a third of the time ECC itself takes.
+        (ax, ay), (bx, by), (cx, cy), (dx, dy) = c0.tolist()
+        side = 0.25 * (
+            math.hypot(bx - ax, by - ay) + math.hypot(cx - bx, cy - by)
+            + math.hypot(dx - cx, dy - cy) + math.hypot(ax - dx, ay - dy)
+        )  # fmt: skip
         if not side >= 6:  # also NaN
             return None
         img_ppc = side / self.cells
-        ppc = min(max(int(np.ceil(img_ppc)), 3), 8)
+        ppc = min(max(math.ceil(img_ppc), 3), 8)
         scale = ppc / img_ppc  # template pixels per image pixel
-        sigma = float(np.hypot(self.blur_sigma_px, np.sqrt(1.0 / 12.0)) * scale)
+        sigma = math.hypot(self.blur_sigma_px, math.sqrt(1.0 / 12.0)) * scale
         tpl, tc = marker_template(self.dictionary, int(marker_id), ppc, self.margin_cells, round(sigma, 1))
         h, w = gray.shape
         pad = int(0.3 * side) + 5
-        lo, hi = c0.min(0), c0.max(0)
-        x0, y0 = max(0, int(lo[0]) - pad), max(0, int(lo[1]) - pad)
-        x1, y1 = min(w, int(hi[0]) + pad + 1), min(h, int(hi[1]) + pad + 1)
+        x0, y0 = max(0, int(min(ax, bx, cx, dx)) - pad), max(0, int(min(ay, by, cy, dy)) - pad)
+        x1, y1 = min(w, int(max(ax, bx, cx, dx)) + pad + 1), min(h, int(max(ay, by, cy, dy)) + pad + 1)
         if x1 - x0 < 8 or y1 - y0 < 8:
             return None
-        crop = gray[y0:y1, x0:x1].astype(np.float32) * np.float32(1.0 / 255.0)
+        crop = gray[y0:y1, x0:x1].astype(np.float32)  # ECC is invariant to the image's gain
         off = np.array([x0, y0], float)
-        H0 = cv2.getPerspectiveTransform(tc.astype(np.float32), (c0 - off).astype(np.float32))
-        H0 = (H0 / H0[2, 2]).astype(np.float32)
+        H0 = cv2.getPerspectiveTransform(_tc32(tc), (c0 - off).astype(np.float32)).astype(np.float32)
         try:
             if coarse:
                 _, H0 = cv2.findTransformECC(tpl, crop, H0, cv2.MOTION_HOMOGRAPHY, self.criteria, None, 9)
             rho, H = cv2.findTransformECC(tpl, crop, H0, cv2.MOTION_HOMOGRAPHY, self.criteria, None, 1)
         except cv2.error:
             return None
-        p = tc @ H[:2, :2].T.astype(float) + H[:2, 2]
-        q = tc @ H[2, :2].astype(float) + H[2, 2]
-        if np.any(q <= 0):
+        q = cv2.perspectiveTransform(_tc32(tc).reshape(1, 4, 2).astype(np.float64), H.astype(np.float64))
+        c1 = q.reshape(4, 2) + off
+        if not np.isfinite(c1).all():
             return None
-        c1 = p / q[:, None] + off
-        moved = c1 - c0
-        if not np.all(np.isfinite(c1)) or float((moved * moved).sum(1).max()) > (0.35 * side) ** 2:
-            return None
-        if not _convex(c1):
+        moved = ((c1 - c0) ** 2).sum(1).max()
+        if not moved <= (0.35 * side) ** 2 or not _convex(c1):
             return None
         return c1, float(rho)
 
 
+@lru_cache(maxsize=64)
+def _tc_cached(key: bytes) -> NDArray[np.float32]:
+    return np.frombuffer(key, dtype=np.float64).reshape(4, 2).astype(np.float32)
+
+
+def _tc32(tc: NDArray[np.float64]) -> NDArray[np.float32]:
+    """The template's corners as float32 (cached: the same few templates come back every frame)."""
+    return _tc_cached(tc.tobytes())
+
+
 def _convex(c: NDArray[np.float64]) -> bool:
-    d = c[[1, 2, 3, 0]] - c
-    e = d[[1, 2, 3, 0]]
-    cross = d[:, 0] * e[:, 1] - d[:, 1] * e[:, 0]
-    return bool((cross > 0).all() or (cross < 0).all())
+    p = c.tolist()
+    cross = []
+    for i in range(4):
+        (ax, ay), (bx, by), (cx, cy) = p[i], p[(i + 1) % 4], p[(i + 2) % 4]
+        cross.append((bx - ax) * (cy - by) - (by - ay) * (cx - bx))
+    return all(x > 0 for x in cross) or all(x < 0 for x in cross)

@@ -83,8 +83,17 @@ class TrackerConfig:
     upsample_when_empty : bool
         When a whole-image search of a view finds no marker and nothing is being tracked there, search
         it again enlarged twice (4x the cost, only then).
+    reuse_px : float
+        A detected marker whose ArUco corners are all within this of those it had when it was last
+        aligned (in the previous frame or, still, before) keeps its aligned corners rather than being
+        aligned again; a marker detected in the previous frame starts its alignment from there. 0: every
+        detection is aligned afresh (still warm-started).
     threads : int
         1: views processed in turn; 2: in two threads.
+    opencv_threads : int or None
+        OpenCV's own thread count during :meth:`Tracker.step` (``cv2.setNumThreads``, restored after):
+        every OpenCV call here works on a crop of a few hundred pixels, where OpenCV's parallel loops
+        cost more than they save (11-50 % slower with 2 threads, measured); None leaves it alone.
     """
 
     blur_sigma_px: float = 1.1
@@ -102,13 +111,17 @@ class TrackerConfig:
     max_rms_px: float = 1.5
     max_position_sigma_m: float = 1e-3
     upsample_when_empty: bool = True
+    reuse_px: float = 0.05
     threads: int = 2
+    opencv_threads: int | None = 1
 
     def __post_init__(self) -> None:
         if self.threads not in (1, 2):
             raise InvalidInputError(f"tracker config: threads must be 1 or 2, got {self.threads}")
         if not 0 < self.min_correlation < 1:
             raise InvalidInputError(f"tracker config: min_correlation must be in (0, 1), got {self.min_correlation}")
+        if self.opencv_threads is not None and self.opencv_threads < 0:
+            raise InvalidInputError(f"tracker config: opencv_threads must be None or >= 0, got {self.opencv_threads}")
         if self.full_detect_interval < 1:
             raise InvalidInputError("tracker config: full_detect_interval must be at least 1")
 
@@ -161,6 +174,9 @@ class Tracker:
         self._refiners = {d: EccRefiner(d, blur_sigma_px=self.config.blur_sigma_px) for d in dicts}
         self._corners_tool = [t.corners_tool() for t in self.tools]
         self._T_tool_marker = [t.T_tool_marker() for t in self.tools]
+        # Face centres and outward normals in the tool frame, for the visibility tests of every frame.
+        self._centres = [T[:, :3, 3].copy() for T in self._T_tool_marker]
+        self._normals = [T[:, :3, 2].copy() for T in self._T_tool_marker]
         self._cams: tuple[CameraModel, CameraModel] = (rig.left, rig.right)
         self._T_views = (np.eye(4), rig.T_right_left)
         self._pool: ThreadPoolExecutor | None = None
@@ -174,6 +190,8 @@ class Tracker:
         self._fb = [CornerTracker(c.tau_px, c.drop_px, c.max_track_age) for _ in range(2)]
         self._state = [_ToolState() for _ in self.tools]
         self._frames = 0
+        # Per view: marker id -> (ArUco's corners, the aligned corners, correlation) when last aligned.
+        self._last_refined: list[dict[int, tuple]] = [{}, {}]
         self.last_observations: list[list[MarkerObservation]] = [[], []]
 
     def close(self) -> None:
@@ -201,6 +219,17 @@ class Tracker:
         list of ToolPose
             One per tool; ``status == "lost"`` (no pose) for a tool not found.
         """
+        n_cv = self.config.opencv_threads
+        if n_cv is None:
+            return self._step(frame)
+        before = cv2.getNumThreads()
+        cv2.setNumThreads(n_cv)
+        try:
+            return self._step(frame)
+        finally:
+            cv2.setNumThreads(before)
+
+    def _step(self, frame: StereoFrame) -> list[ToolPose]:
         grays = [self._gray(frame.left.image, 0), self._gray(frame.right.image, 1)]
         t = frame.t_capture
         preds = [self._predict(s, t) for s in self._state]
@@ -253,27 +282,45 @@ class Tracker:
         raise KeyError(obs.marker_id)
 
     def _predict(self, s: _ToolState, t: float) -> NDArray[np.float64] | None:
+        """Constant velocity from the last two poses: the rotation increment (in the tool frame) and the
+        translation (in the camera frame) carried on. (Cheaper than an SE(3) log and exp, which went
+        through scipy for a single matrix; the two agree to first order over a frame.)"""
         if s.T is None or s.age > self.config.max_pose_age:
             return None
         if s.T_prev is None or s.t <= s.t_prev or t <= s.t:
             return s.T
-        xi = se3.log(se3.inv(s.T_prev) @ s.T) * ((t - s.t) / (s.t - s.t_prev))
-        if np.linalg.norm(xi[:3]) > 0.05 or np.linalg.norm(xi[3:]) > 0.5:
+        k = (t - s.t) / (s.t - s.t_prev)
+        dt = s.T[:3, 3] - s.T_prev[:3, 3]
+        w = cv2.Rodrigues(s.T_prev[:3, :3].T @ s.T[:3, :3])[0].ravel()
+        if np.linalg.norm(k * dt) > 0.05 or np.linalg.norm(k * w) > 0.5:
             return s.T
-        return s.T @ se3.exp(xi)
+        T = s.T.copy()
+        T[:3, :3] = s.T[:3, :3] @ cv2.Rodrigues(k * w)[0]
+        T[:3, 3] = s.T[:3, 3] + k * dt
+        return T
+
+    def _facing(self, ti: int, v: int, T_cam_tool: NDArray[np.float64]) -> tuple[NDArray, NDArray]:
+        """Cosine between each face's normal and the line of sight of view v, and whether it is in front."""
+        T = self._T_views[v] @ T_cam_tool
+        pos = self._centres[ti] @ T[:3, :3].T + T[:3, 3]
+        nrm = self._normals[ti] @ T[:3, :3].T
+        cos = -np.einsum("ni,ni->n", pos, nrm) / np.sqrt(np.einsum("ni,ni->n", pos, pos))
+        return cos, pos[:, 2] > 0
 
     def _visible(
         self, ti: int, v: int, T_cam_tool: NDArray[np.float64], min_cos: float = 0.0
     ) -> tuple[NDArray[np.int64], NDArray]:
         """Markers of tool ti facing view v at this pose, and their projected corners, (k,), (k, 4, 2)."""
-        T_view_marker = self._T_views[v] @ T_cam_tool @ self._T_tool_marker[ti]
-        pos = T_view_marker[:, :3, 3]
-        cos = -np.einsum("ni,ni->n", pos / np.linalg.norm(pos, axis=1, keepdims=True), T_view_marker[:, :3, 2])
-        idx = np.flatnonzero((cos >= max(self.config.min_face_cos, min_cos)) & (pos[:, 2] > 0))
+        cos, front = self._facing(ti, v, T_cam_tool)
+        idx = np.flatnonzero((cos >= max(self.config.min_face_cos, min_cos)) & front)
         if len(idx) == 0:
             return idx, np.zeros((0, 4, 2))
-        P = se3.transform_points(self._T_views[v] @ T_cam_tool, self._corners_tool[ti][idx].reshape(-1, 3))
-        return idx, self._cams[v].project(P).reshape(-1, 4, 2)
+        T = self._T_views[v] @ T_cam_tool
+        cam = self._cams[v]
+        px, _ = cv2.projectPoints(
+            self._corners_tool[ti][idx].reshape(-1, 3), cv2.Rodrigues(T[:3, :3])[0], T[:3, 3], cam.K, cam.dist
+        )
+        return idx, px.reshape(-1, 4, 2)
 
     def _front(self, v: int, gray, preds, full: bool) -> list[_Obs]:
         """Detection, forward-backward tracking and refinement in one view."""
@@ -301,8 +348,26 @@ class Tracker:
         missing = [i for i in self._fb[v].ids if i not in seen]
         tracked = self._fb[v].track(gray, missing) if missing else []
         out: list[_Obs] = []
+        last, now = self._last_refined[v], {}
         for o in found:
-            out.append(self._refined(gray, o, required=False))
+            prev = last.get(o.marker_id) if c.refine else None
+            if prev is not None:
+                shift = o.corners - prev[0]
+                if np.abs(shift).max() <= c.reuse_px:
+                    # Still: its refined corners stand (re-aligning a still marker adds only noise).
+                    out.append(_Obs(MarkerObservation(o.marker_id, prev[1], "detected", prev[2]), 1.0))
+                    now[o.marker_id] = prev
+                    continue
+                # Warm start: last frame's aligned corners moved as ArUco's corners moved. ArUco's
+                # inward bias is much the same from frame to frame, so this starts ECC several tenths of
+                # a pixel closer than ArUco's corners do (fewer iterations).
+                r = self._refined(gray, o, required=False, start=prev[1] + shift)
+            else:
+                r = self._refined(gray, o, required=False)
+            out.append(r)
+            if r is not None and r.weight == 1.0:
+                now[o.marker_id] = (o.corners, r.obs.corners, r.obs.score)
+        self._last_refined[v] = now
         for tm in tracked:
             if c.refine:
                 r = self._refined(gray, tm.observation, required=True)
@@ -312,12 +377,13 @@ class Tracker:
                 out.append(_Obs(tm.observation, 1.0))
         return [o for o in out if o is not None]
 
-    def _refined(self, gray, o: MarkerObservation, required: bool, coarse: bool = False) -> _Obs | None:
+    def _refined(self, gray, o: MarkerObservation, required: bool, coarse: bool = False, start=None) -> _Obs | None:
         c = self.config
         if not c.refine:
             return _Obs(o, 1.0)
         ti, _ = self._owner_of(o)
-        r = self._refiners[self.tools[ti].dictionary].refine(gray, o.marker_id, o.corners, coarse=coarse)
+        c0 = o.corners if start is None else start
+        r = self._refiners[self.tools[ti].dictionary].refine(gray, o.marker_id, c0, coarse=coarse)
         if r is None or r[1] < c.min_correlation:
             # A detection whose pattern will not align (partly hidden, say) keeps ArUco's corners at a
             # low weight; a tracked or predicted marker that does not align is refused.
@@ -495,9 +561,7 @@ class Tracker:
             if len(to.marker_index[v]) == 0:
                 w.append(to.weights[v])
                 continue
-            T = self._T_views[v] @ T0 @ self._T_tool_marker[ti][to.marker_index[v]]
-            pos = T[:, :3, 3]
-            cos = -np.einsum("ni,ni->n", pos / np.linalg.norm(pos, axis=1, keepdims=True), T[:, :3, 2])
+            cos = self._facing(ti, v, T0)[0][to.marker_index[v]]
             w.append(to.weights[v] * np.clip(cos, 0.05, 1.0) ** 2)
         to = ToolObservations(to.points_tool, to.pixels, w, to.marker_index)
         try:
