@@ -68,8 +68,13 @@ class NeedleGrasp:
         return se3.transform_points(self.T_tool_needle, needle.tip)
 
 
-def _ridge(gray: NDArray[np.uint8], sigma_px: float, polarity: str) -> NDArray[np.float32]:
-    """Ridge strength: the Hessian eigenvalue of largest magnitude, signed for the wanted polarity."""
+def _ridge(
+    gray: NDArray[np.uint8], sigma_px: float, polarity: str, with_noise: bool = False
+) -> NDArray[np.float32] | tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.float32]]:
+    """Ridge strength: the Hessian eigenvalue of largest magnitude, signed for the wanted polarity.
+
+    With ``with_noise`` also the unclipped response and the gradient's magnitude (to measure the noise
+    level where the image is flat)."""
     g = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), sigma_px)
     dxx = cv2.Sobel(g, cv2.CV_32F, 2, 0, ksize=3)
     dyy = cv2.Sobel(g, cv2.CV_32F, 0, 2, ksize=3)
@@ -79,53 +84,72 @@ def _ridge(gray: NDArray[np.uint8], sigma_px: float, polarity: str) -> NDArray[n
     lo, hi = half_tr - disc, half_tr + disc  # eigenvalues, lo <= hi
     bright = np.maximum(-lo, 0.0) - np.maximum(hi, 0.0)  # strongly curved down across, flat along
     dark = np.maximum(hi, 0.0) - np.maximum(-lo, 0.0)
-    r = {"bright": bright, "dark": dark, "any": np.maximum(bright, dark)}[polarity]
-    return np.maximum(r, 0.0) * sigma_px**2  # scale-normalised
+    r = {"bright": bright, "dark": dark, "any": np.maximum(bright, dark)}[polarity] * np.float32(sigma_px**2)
+    if not with_noise:
+        return np.maximum(r, 0.0)  # scale-normalised
+    grad = np.abs(cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3)) + np.abs(cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3))
+    return np.maximum(r, 0.0), r, grad
 
 
 def segment_needle(
     gray: NDArray[np.uint8],
     band: NDArray[np.bool_],
     *,
-    sigma_px: float = 1.0,
+    sigma_px: float | tuple[float, ...] = 1.0,
     polarity: Literal["bright", "dark", "any"] = "bright",
     threshold_sigmas: float = 6.0,
+    relative_threshold: float = 0.45,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Pixels of a thin wire inside a band of an image, and their ridge strengths.
+    """Pixels of a thin wire inside a band of an image, and their ridge strengths (signal to noise).
 
     Parameters
     ----------
     gray : ndarray, shape (h, w), uint8
     band : ndarray of bool, shape (h, w)
         Where to look.
-    sigma_px : float
-        Scale of the ridge filter (pixels), about the image blur.
+    sigma_px : float or tuple of float
+        Scale(s) of the ridge filter (pixels), about the image blur; with several, each pixel keeps its
+        best signal to noise over them (a sharp one-pixel wire wants a finer scale than a blurred one).
     polarity : {"bright", "dark", "any"}
         A wire brighter or darker than its surroundings.
     threshold_sigmas : float
-        Pixels are kept whose strength exceeds this many standard deviations of the response outside
-        the band (and its 99.5th percentile there, and a quarter of the band's strongest).
+        Pixels are kept whose strength exceeds this many noise levels (and ``relative_threshold`` of
+        the band's strongest). The noise level is a robust spread (1.4826 MAD) of the unclipped response outside
+        the band, in the same crop, where the image is flattest (gradient below its median): the crop
+        may hold marker borders, the jaws or a textured background, whose strong responses would swamp
+        a standard deviation or a percentile.
+    relative_threshold : float
+        Fraction of the band's strongest response a pixel needs: the wire's flanks and faint clutter
+        fall below it (0.45 measured best on renders, against 0.25 and 0.35: tip error p95 0.41 mm
+        against 0.66 and 0.50 on 30 of the benchmark's grasps).
 
     Returns
     -------
     pixels : ndarray, shape (n, 2)
         ``(x, y)`` pixel coordinates.
     strength : ndarray, shape (n,)
+        In noise levels.
     """
     ys, xs = np.nonzero(band)
     if len(xs) == 0:
         return np.zeros((0, 2)), np.zeros(0)
     x0, x1, y0, y1 = max(xs.min() - 12, 0), xs.max() + 13, max(ys.min() - 12, 0), ys.max() + 13
-    r = _ridge(gray[y0:y1, x0:x1], sigma_px, polarity)
-    vals = r[ys - y0, xs - x0]
-    # The noise level: the response outside the band, in the same crop (the band holds the needle).
-    outside = np.ones(r.shape, bool)
-    outside[ys - y0, xs - x0] = False
-    noise = r[outside]
-    level = float(np.percentile(noise, 99.5)) if noise.size > 50 else 0.0
-    thr = max(level, threshold_sigmas * float(np.std(noise)) if noise.size > 50 else 0.0, 0.25 * float(vals.max()))
-    keep = vals > thr
-    return np.column_stack([xs[keep], ys[keep]]).astype(float), vals[keep].astype(float)
+    outside, snr = None, None
+    for sg in np.atleast_1d(np.asarray(sigma_px, dtype=float)):
+        r, raw, grad = _ridge(gray[y0:y1, x0:x1], float(sg), polarity, with_noise=True)
+        if outside is None:
+            outside = np.ones(r.shape, bool)
+            outside[ys - y0, xs - x0] = False
+        spread = 0.0
+        if np.count_nonzero(outside) > 100:
+            flat = outside & (grad <= np.median(grad[outside]))
+            noise = raw[flat]
+            spread = 1.4826 * float(np.median(np.abs(noise - np.median(noise))))
+        v = r[ys - y0, xs - x0] / max(spread, 1e-3)
+        snr = v if snr is None else np.maximum(snr, v)
+    thr = max(threshold_sigmas, relative_threshold * float(snr.max()))
+    keep = snr > thr
+    return np.column_stack([xs[keep], ys[keep]]).astype(float), snr[keep].astype(float)
 
 
 def _arc_band(rig: StereoRig, v: int, T_cam_needle_list, needle: NeedleSpec, width_px: float):
@@ -152,7 +176,7 @@ def detect_needle_grasp(
     slip_rad: float = 0.5,
     tilt_rad: float = 0.35,
     band_px: float = 4.0,
-    sigma_px: float = 1.3,
+    sigma_px: float | tuple[float, ...] = (0.7, 1.3),
     polarity: Literal["bright", "dark", "any"] = "bright",
     min_pixels: int = 8,
     grasp_sigma_m: float = 3e-4,
@@ -174,9 +198,9 @@ def detect_needle_grasp(
         ``y``), from the nominal grasp: the search band covers these.
     band_px : float
         Half-width of the search band around the predicted arcs (pixels).
-    sigma_px : float
-        Ridge filter scale (pixels): a little above the image blur (1.3 measured best on renders blurred
-        by 1.0-1.3 px, against 1.0 and 1.5).
+    sigma_px : float or tuple of float
+        Ridge filter scale(s) (pixels), see :func:`segment_needle`: 1.3 suits renders blurred by 1.0-1.3 px
+        (measured best against 1.0 and 1.5), 0.7 the simulated cell's sharp one-pixel wire.
     polarity : {"bright", "dark", "any"}
         The needle is brighter (polished steel under light) or darker than what is behind it.
     min_pixels : int
