@@ -16,6 +16,7 @@ the whole step for a stereo pair with three tools >= 60 pairs/s, against bare ``
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import cv2
@@ -168,30 +169,37 @@ def throughput(n: int) -> None:
     """The whole step for three tools, timed frame by frame interleaved with bare ``detectMarkers`` on the
     same two images, so that the ratio holds however loaded the machine is."""
     names = ["driver_a", "driver_b", "mandrel"]
-    frames, _ = render_sequence(names, n, seed=1)
+    frames, truth = render_sequence(names, n, seed=1)
     plain = _plain_detector()
-    print(f"throughput: {n} stereo pairs, three tools (two 5-face drivers, an 8-face mandrel)")
+    load = " ".join(f"{x:.2f}" for x in os.getloadavg())
+    print(f"throughput: {n} stereo pairs, three tools (two 5-face drivers, an 8-face mandrel); load average {load}")
     for threads in (1, 2):
         tracker = Tracker(RIG, [TOOLS[m] for m in names], TrackerConfig(threads=threads))
-        t_step, t_bare, ok = [], [], 0
-        for f in frames:
-            t0 = time.perf_counter()
+        t_step, t_bare, cpu, ok, err = [], [], [], 0, []
+        for f, T in zip(frames, truth, strict=True):
+            c0, t0 = time.process_time(), time.perf_counter()
             poses = tracker.step(f)
-            t1 = time.perf_counter()
+            t1, c1 = time.perf_counter(), time.process_time()
             plain.detectMarkers(f.left.image)
             plain.detectMarkers(f.right.image)
             t2 = time.perf_counter()
             t_step.append(t1 - t0)
             t_bare.append(t2 - t1)
+            cpu.append(c1 - c0)
             ok += sum(p.ok for p in poses)
+            err += [_errors(p.T_cam_tool, Ti, TOOLS[m])[0] for p, Ti, m in zip(poses, T, names, strict=True) if p.ok]
         tracker.close()
         ts, tb = float(np.median(t_step[5:])), float(np.median(t_bare[5:]))
         ratio = float(np.median(np.array(t_step[5:]) / np.array(t_bare[5:])))
         print(
-            f"  {threads} thread(s): Tracker.step median {1e3 * ts:.2f} ms = {1 / ts:.1f} pairs/s (poses for"
-            f" {100 * ok / (3 * n):.1f} % of tool-frames); bare detectMarkers on both images {1e3 * tb:.2f} ms"
-            f" = {1 / tb:.1f} pairs/s; per-frame ratio step / detectMarkers, median {ratio:.2f}   [goal >= 60 pairs/s]"
+            f"  {threads} thread(s): Tracker.step median {1e3 * ts:.2f} ms = {1 / ts:.1f} pairs/s (CPU"
+            f" {1e3 * float(np.median(cpu[5:])):.2f} ms; poses for {100 * ok / (3 * n):.1f} % of tool-frames, error"
+            f" median {np.median(err):.3f} mm, max {np.max(err):.3f}); bare detectMarkers on both images"
+            f" {1e3 * tb:.2f} ms = {1 / tb:.1f} pairs/s; per-frame ratio step / detectMarkers, median {ratio:.2f}"
+            "   [goal >= 60 pairs/s]"
         )
+    load = " ".join(f"{x:.2f}" for x in os.getloadavg())
+    print(f"  load average after: {load} (other work on the 2 cores slows both timings; the ratio less so)")
 
 
 def needle(n: int, seed: int = 2) -> None:
