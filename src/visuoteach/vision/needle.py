@@ -7,9 +7,11 @@ pair, this module
 1. predicts where the needle should be from the nominal grasp and keeps a band of pixels around that
    arc in each image (wide enough for the grasp to have slipped by a few millimetres);
 2. segments the needle in that band with a ridge filter: the needle is a wire about a pixel wide, which
-   the largest-magnitude eigenvalue of the image's Hessian (at the scale of the blur) singles out from
-   edges and flat regions; its response, thresholded against the band's own noise level, weights each
-   pixel;
+   the largest-magnitude eigenvalue of the image's Hessian (at the scale of the blur, or at two scales:
+   a sharp one-pixel wire and a blurred one want different ones) singles out from edges and flat
+   regions; its response, thresholded against a robust noise level measured around the band (where the
+   crop is flat: marker borders, the jaws and textured backgrounds would inflate a plain spread) and
+   against the band's strongest response, weights each pixel;
 3. fits the known arc (the :class:`NeedleSpec`'s radius and arc length) in 3-D by robust least squares
    (``scipy.optimize.least_squares``, soft-L1 loss) against both views at once: every needle pixel's
    distance to the projected arc, and every point of the projected arc's distance to the nearest needle
