@@ -445,7 +445,10 @@ class Tracker:
                     break
             return out
 
-        return self._map(one, (0, 1))
+        if coarse:
+            return self._map(one, (0, 1))
+        # Tracking (fine alignment of a face or two): less work than handing it to the other thread.
+        return [one(0), one(1)]
 
     def _solve(self, ti: int, tool: ToolBody, obs: list[list[_Obs]], grays, pred, t: float):
         c = self.config
