@@ -395,7 +395,7 @@ class Tracker:
         tool = self.tools[ti]
         for v in (0, 1):
             if obs[v]:
-                mi = np.array([tool.marker_index(o.obs.marker_id) for o in obs[v]])
+                mi = np.array([self._owner[(tool.dictionary, o.obs.marker_id)][1] for o in obs[v]])
                 X.append(self._corners_tool[ti][mi].reshape(-1, 3))
                 P.append(np.concatenate([o.obs.corners for o in obs[v]]))
                 W.append(np.repeat([o.weight for o in obs[v]], 4).astype(float))
