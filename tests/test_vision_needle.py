@@ -79,3 +79,31 @@ def test_bad_image_size(rng):
     images, T_cam_tool, _ = _case(rng)
     with pytest.raises(InvalidInputError, match="image 1 is 320x240"):
         detect_needle_grasp(RIG, (images[0], images[1][:240, :320]), T_cam_tool, NEEDLE)
+
+
+def test_on_the_simulated_cell_no_grasp_is_made_up():
+    """The cell's renders: the one-pixel wire crosses the mandrel's bright inter-slot strips, which the
+    segmentation takes for wire too. The fit may not then report a grasp that is off: it either finds the
+    needle to within a millimetre at the tip or says it did not (the caller keeps the nominal grasp)."""
+    from visuoteach.sim import CameraConfig, SimCamera, build_cell, demonstrate, sewing_cell
+    from visuoteach.sim.layout import T_WORLD_MANDREL
+
+    cell = build_cell(sewing_cell("demonstration", seed=0))
+    cam = SimCamera(cell, CameraConfig(seed=0), streaming=False)
+    try:
+        rig, T_world_cam = cam.true_rig(), cam.T_world_camera("left")
+        demo = demonstrate(cell.design, cell.needle, 1, T_WORLD_MANDREL, seed=9, pairs=[0])
+        for name, T in demo.bodies().items():
+            cell.set_pose(name, T[0])
+        cell.attach_needle("driver_a", demo.T_tool_needle_a[0])
+        pair = cam.capture(index=0)
+    finally:
+        cam.close()
+    T_cam_tool = se3.inv(T_world_cam) @ cell.pose("driver_a")
+    tip = se3.transform_points(demo.T_tool_needle_a[0], cell.needle.tip)
+    try:
+        g = detect_needle_grasp(rig, (pair.left.image, pair.right.image), T_cam_tool, cell.needle)
+    except NeedleNotFoundError as exc:
+        assert "clutter" in str(exc) or "needle pixels" in str(exc)
+    else:
+        assert np.linalg.norm(g.tip_tool(cell.needle) - tip) < 1e-3

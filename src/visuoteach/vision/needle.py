@@ -182,6 +182,7 @@ def detect_needle_grasp(
     polarity: Literal["bright", "dark", "any"] = "bright",
     min_pixels: int = 8,
     grasp_sigma_m: float = 3e-4,
+    min_inlier_share: float = 0.9,
 ) -> NeedleGrasp:
     """Measure ``T_tool_needle`` from a stereo pair and the holding tool's pose.
 
@@ -211,6 +212,9 @@ def detect_needle_grasp(
         How far (1 sigma, m) the wire may sit from the nominal grasp point other than by sliding along
         its arc or tilting: the jaws clamp it. A prior in the fit, worth one pixel of residual per sigma;
         it anchors the needle's depth, which stereo alone measures poorly on an 8 mm needle.
+    min_inlier_share : float
+        Share of each view's needle pixels the fitted arc must pass within 2 px of; below it, the
+        segmentation took clutter for wire and no grasp is reported.
 
     Returns
     -------
@@ -219,7 +223,8 @@ def detect_needle_grasp(
     Raises
     ------
     NeedleNotFoundError
-        Fewer than ``min_pixels`` needle pixels in a view, or the fit does not converge onto them.
+        Fewer than ``min_pixels`` needle pixels in a view, or the fitted arc leaves more than
+        ``1 - min_inlier_share`` of a view's needle pixels (clutter, or no convergence onto them).
     InvalidInputError
         Images of the wrong size.
     """
@@ -299,12 +304,18 @@ def detect_needle_grasp(
     for v in (0, 1):
         q = cams[v].project(se3.transform_points(T_views[v] @ T, dense))
         res.append(np.sqrt(((px[v][:, None, :] - q[None, :, :]) ** 2).sum(-1).min(1)))
+        # The arc must account for (nearly) every needle pixel of each view: pixels it leaves are clutter
+        # the segmentation took for wire (a textured background's bright strips, the jaws), which may
+        # have pulled the fit; then the grasp is not reported. (On renders every pixel is within 2 px.)
+        share = float(np.mean(res[-1] < 2.0))
+        if share < min_inlier_share:
+            side = "left" if v == 0 else "right"
+            raise NeedleNotFoundError(
+                f"needle grasp: the arc fit leaves {100 * (1 - share):.0f} % of the needle pixels in the {side}"
+                f" image more than 2 px off (clutter near the jaws); need at most {100 * (1 - min_inlier_share):.0f} %"
+            )
     res = np.concatenate(res)
     inl = res < 2.0
-    if np.mean(inl) < 0.5:
-        raise NeedleNotFoundError(
-            f"needle grasp: the arc fit does not match the needle pixels (only {100 * np.mean(inl):.0f} % within 2 px)"
-        )
     return NeedleGrasp(
         T_tool_needle=T_tool_needle,
         T_cam_needle=T,
