@@ -169,3 +169,32 @@ def test_lens_distortion_is_handled(rng):
     assert len(errs) >= 6
     assert np.median(errs) < 0.2e-3
     assert not errs_naive or np.median(errs_naive) > 3 * np.median(errs)
+
+
+def test_a_still_marker_keeps_its_aligned_corners_and_opencv_threads_are_restored(rng):
+    T = se3.from_rotvec([1.5, 0.2, 0.3], [0.05, 0.0, 0.3]) @ se3.inv(DRIVER.T_tool_body)
+    left, right = render_stereo(RIG, [(DRIVER, T)], RenderStyle(blur_sigma_px=1.0, noise_sigma=4.0), rng)
+    before = cv2.getNumThreads()
+    for reuse_px, same in ((0.05, True), (0.0, False)):
+        tracker = Tracker(RIG, [DRIVER], TrackerConfig(threads=1, reuse_px=reuse_px))
+        tracker.step(_frame(left, right, 0, 0.0))  # whole-image detection; then regions of interest
+        p0 = tracker.step(_frame(left, right, 1, 1 / 30))[0]
+        first = {o.marker_id: o.corners for o in tracker.last_observations[0] if o.source == "detected"}
+        moved = np.roll(left, 1, axis=1)  # the same view one pixel to the right: ArUco's corners move
+        p1 = tracker.step(_frame(left, right, 2, 2 / 30))[0]
+        again = {o.marker_id: o.corners for o in tracker.last_observations[0] if o.source == "detected"}
+        assert first and set(again) == set(first)
+        # The same image again: with reuse the aligned corners stand as they were (bit for bit); without,
+        # they are aligned afresh from there (to within ECC's tolerance).
+        for i in first:
+            if same:
+                assert np.array_equal(again[i], first[i])
+            else:
+                assert np.abs(again[i] - first[i]).max() < 0.02
+        assert se3.translation_distance(p0.T_cam_tool, p1.T_cam_tool) < 5e-5  # the same image, the same pose
+        # A real move is aligned again, not reused.
+        tracker.step(_frame(moved, right, 3, 3 / 30))
+        shifted = {o.marker_id: o.corners for o in tracker.last_observations[0] if o.source == "detected"}
+        for i in set(shifted) & set(first):
+            np.testing.assert_allclose(shifted[i][:, 0] - first[i][:, 0], 1.0, atol=0.05)
+        assert cv2.getNumThreads() == before  # opencv_threads applies during step only
