@@ -231,7 +231,7 @@ def needle(n: int, seed: int = 2) -> None:
         pose = tracker.step(StereoFrame(Frame(images[0], 0.0, 0.0), Frame(images[1], 0.0, 0.0), 0))[0]
         if pose.ok:
             try:
-                g2 = detect_needle_grasp(RIG, images, pose.T_cam_tool, spec)
+                g2 = detect_needle_grasp(RIG, images, pose.T_cam_tool, spec, tool_covariance=pose.covariance)
                 e_tracked.append(np.linalg.norm(se3.transform_points(g2.T_cam_needle, spec.tip) - tip_cam))
             except NeedleNotFoundError:
                 pass
@@ -243,7 +243,7 @@ def needle(n: int, seed: int = 2) -> None:
     )
     if len(e_tracked):
         print(
-            f"  tip error in cam with the tracked tool pose ({len(e_tracked)} frames): median"
+            f"  tip error in cam with the tracked tool pose and its covariance ({len(e_tracked)} frames): median"
             f" {np.median(e_tracked):.3f} mm, p95 {np.percentile(e_tracked, 95):.3f}, max {e_tracked.max():.3f}"
         )
     print(f"  detect_needle_grasp: median {1e3 * np.median(times):.0f} ms")

@@ -50,6 +50,27 @@ def test_tip_within_half_a_millimetre(rng):
     assert np.mean(errs) < 0.4 * np.mean(nominal)
 
 
+def test_with_the_tracked_tool_pose_its_covariance_widens_the_grasp_prior(rng):
+    from visuoteach.vision import Frame, StereoFrame
+    from visuoteach.vision.tracker import Tracker, TrackerConfig
+
+    tracker = Tracker(RIG, [TOOL], TrackerConfig(threads=1))
+    e_cov, e_exact = [], []
+    for _ in range(4):
+        images, T_cam_tool, T_true = _case(rng)
+        tracker.reset()
+        pose = tracker.step(StereoFrame(Frame(images[0], 0.0, 0.0), Frame(images[1], 0.0, 0.0), 0))[0]
+        assert pose.ok
+        tip = se3.transform_points(T_cam_tool @ T_true, NEEDLE.tip)
+        for cov, out in ((pose.covariance, e_cov), (None, e_exact)):
+            g = detect_needle_grasp(RIG, images, pose.T_cam_tool, NEEDLE, tool_covariance=cov)
+            out.append(np.linalg.norm(se3.transform_points(g.T_cam_needle, NEEDLE.tip) - tip))
+    # The tracked pose is a few tenths of a millimetre off at the jaws; trusting it less helps.
+    assert np.median(e_cov) < 0.5e-3 and np.mean(e_cov) < np.mean(e_exact)
+    with pytest.raises(InvalidInputError, match="tool_covariance"):
+        detect_needle_grasp(RIG, images, pose.T_cam_tool, NEEDLE, tool_covariance=np.eye(3))
+
+
 def test_needle_not_seen(rng):
     images, T_cam_tool, _ = _case(rng, with_needle=False)
     with pytest.raises(NeedleNotFoundError, match="needle pixels near the jaws"):

@@ -183,6 +183,7 @@ def detect_needle_grasp(
     min_pixels: int = 8,
     grasp_sigma_m: float = 3e-4,
     min_inlier_share: float = 0.9,
+    tool_covariance: NDArray[np.float64] | None = None,
 ) -> NeedleGrasp:
     """Measure ``T_tool_needle`` from a stereo pair and the holding tool's pose.
 
@@ -215,6 +216,12 @@ def detect_needle_grasp(
     min_inlier_share : float
         Share of each view's needle pixels the fitted arc must pass within 2 px of; below it, the
         segmentation took clutter for wire and no grasp is reported.
+    tool_covariance : ndarray, shape (6, 6), optional
+        Covariance of ``T_cam_tool`` (:attr:`~visuoteach.vision.records.ToolPose.covariance`: translation
+        first, in the tool frame, i.e. at the jaws). The needle is measured in the images, so where the
+        tool pose is uncertain the grasp prior widens by it (per tool axis, in quadrature): the needle
+        then follows its pixels rather than a jaw position that is itself off. Without it the tool pose
+        is taken as exact.
 
     Returns
     -------
@@ -230,6 +237,12 @@ def detect_needle_grasp(
     """
     T_nom = needle.T_tool_needle() if T_tool_needle_nominal is None else se3.as_pose(T_tool_needle_nominal)
     T_cam_tool = se3.as_pose(T_cam_tool, "needle grasp: T_cam_tool")
+    prior_sigma_m = np.full(3, float(grasp_sigma_m))
+    if tool_covariance is not None:
+        cov = np.asarray(tool_covariance, dtype=float)
+        if cov.shape != (6, 6) or not np.all(np.isfinite(cov)):
+            raise InvalidInputError(f"needle grasp: tool_covariance must be a finite 6x6 matrix, got {cov.shape}")
+        prior_sigma_m = np.sqrt(grasp_sigma_m**2 + np.clip(np.diag(cov)[:3], 0.0, None))
     grays = []
     for v, im in enumerate(images):
         w, h = (rig.left, rig.right)[v].image_size
@@ -291,7 +304,7 @@ def detect_needle_grasp(
             d = cv2.remap(dts[v], qa[:, 0:1], qa[:, 1:2], cv2.INTER_LINEAR, borderValue=50.0).ravel()
             out.append(0.5 * d.astype(float))
         # The jaws clamp the wire: the needle cannot move far from them other than along its arc.
-        out.append(np.asarray(x[3:6]) / grasp_sigma_m)
+        out.append(np.asarray(x[3:6]) / prior_sigma_m)
         return np.concatenate(out)
 
     opts = dict(loss="soft_l1", f_scale=1.0, x_scale=[0.1, 0.1, 0.1, 1e-3, 1e-3, 1e-3])
