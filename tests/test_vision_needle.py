@@ -50,6 +50,27 @@ def test_tip_within_half_a_millimetre(rng):
     assert np.mean(errs) < 0.4 * np.mean(nominal)
 
 
+def test_with_the_tracked_tool_pose_its_covariance_widens_the_grasp_prior(rng):
+    from visuoteach.vision import Frame, StereoFrame
+    from visuoteach.vision.tracker import Tracker, TrackerConfig
+
+    tracker = Tracker(RIG, [TOOL], TrackerConfig(threads=1))
+    e_cov, e_exact = [], []
+    for _ in range(4):
+        images, T_cam_tool, T_true = _case(rng)
+        tracker.reset()
+        pose = tracker.step(StereoFrame(Frame(images[0], 0.0, 0.0), Frame(images[1], 0.0, 0.0), 0))[0]
+        assert pose.ok
+        tip = se3.transform_points(T_cam_tool @ T_true, NEEDLE.tip)
+        for cov, out in ((pose.covariance, e_cov), (None, e_exact)):
+            g = detect_needle_grasp(RIG, images, pose.T_cam_tool, NEEDLE, tool_covariance=cov)
+            out.append(np.linalg.norm(se3.transform_points(g.T_cam_needle, NEEDLE.tip) - tip))
+    # The tracked pose is a few tenths of a millimetre off at the jaws; trusting it less helps.
+    assert np.median(e_cov) < 0.5e-3 and np.mean(e_cov) < np.mean(e_exact)
+    with pytest.raises(InvalidInputError, match="tool_covariance"):
+        detect_needle_grasp(RIG, images, pose.T_cam_tool, NEEDLE, tool_covariance=np.eye(3))
+
+
 def test_needle_not_seen(rng):
     images, T_cam_tool, _ = _case(rng, with_needle=False)
     with pytest.raises(NeedleNotFoundError, match="needle pixels near the jaws"):
@@ -79,3 +100,31 @@ def test_bad_image_size(rng):
     images, T_cam_tool, _ = _case(rng)
     with pytest.raises(InvalidInputError, match="image 1 is 320x240"):
         detect_needle_grasp(RIG, (images[0], images[1][:240, :320]), T_cam_tool, NEEDLE)
+
+
+def test_on_the_simulated_cell_no_grasp_is_made_up():
+    """The cell's renders: the one-pixel wire crosses the mandrel's bright inter-slot strips, which the
+    segmentation takes for wire too. The fit may not then report a grasp that is off: it either finds the
+    needle to within a millimetre at the tip or says it did not (the caller keeps the nominal grasp)."""
+    from visuoteach.sim import CameraConfig, SimCamera, build_cell, demonstrate, sewing_cell
+    from visuoteach.sim.layout import T_WORLD_MANDREL
+
+    cell = build_cell(sewing_cell("demonstration", seed=0))
+    cam = SimCamera(cell, CameraConfig(seed=0), streaming=False)
+    try:
+        rig, T_world_cam = cam.true_rig(), cam.T_world_camera("left")
+        demo = demonstrate(cell.design, cell.needle, 1, T_WORLD_MANDREL, seed=9, pairs=[0])
+        for name, T in demo.bodies().items():
+            cell.set_pose(name, T[0])
+        cell.attach_needle("driver_a", demo.T_tool_needle_a[0])
+        pair = cam.capture(index=0)
+    finally:
+        cam.close()
+    T_cam_tool = se3.inv(T_world_cam) @ cell.pose("driver_a")
+    tip = se3.transform_points(demo.T_tool_needle_a[0], cell.needle.tip)
+    try:
+        g = detect_needle_grasp(rig, (pair.left.image, pair.right.image), T_cam_tool, cell.needle)
+    except NeedleNotFoundError as exc:
+        assert "clutter" in str(exc) or "needle pixels" in str(exc)
+    else:
+        assert np.linalg.norm(g.tip_tool(cell.needle) - tip) < 1e-3

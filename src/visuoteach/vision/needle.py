@@ -7,9 +7,11 @@ pair, this module
 1. predicts where the needle should be from the nominal grasp and keeps a band of pixels around that
    arc in each image (wide enough for the grasp to have slipped by a few millimetres);
 2. segments the needle in that band with a ridge filter: the needle is a wire about a pixel wide, which
-   the largest-magnitude eigenvalue of the image's Hessian (at the scale of the blur) singles out from
-   edges and flat regions; its response, thresholded against the band's own noise level, weights each
-   pixel;
+   the largest-magnitude eigenvalue of the image's Hessian (at the scale of the blur, or at two scales:
+   a sharp one-pixel wire and a blurred one want different ones) singles out from edges and flat
+   regions; its response, thresholded against a robust noise level measured around the band (where the
+   crop is flat: marker borders, the jaws and textured backgrounds would inflate a plain spread) and
+   against the band's strongest response, weights each pixel;
 3. fits the known arc (the :class:`NeedleSpec`'s radius and arc length) in 3-D by robust least squares
    (``scipy.optimize.least_squares``, soft-L1 loss) against both views at once: every needle pixel's
    distance to the projected arc, and every point of the projected arc's distance to the nearest needle
@@ -68,8 +70,13 @@ class NeedleGrasp:
         return se3.transform_points(self.T_tool_needle, needle.tip)
 
 
-def _ridge(gray: NDArray[np.uint8], sigma_px: float, polarity: str) -> NDArray[np.float32]:
-    """Ridge strength: the Hessian eigenvalue of largest magnitude, signed for the wanted polarity."""
+def _ridge(
+    gray: NDArray[np.uint8], sigma_px: float, polarity: str, with_noise: bool = False
+) -> NDArray[np.float32] | tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.float32]]:
+    """Ridge strength: the Hessian eigenvalue of largest magnitude, signed for the wanted polarity.
+
+    With ``with_noise`` also the unclipped response and the gradient's magnitude (to measure the noise
+    level where the image is flat)."""
     g = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), sigma_px)
     dxx = cv2.Sobel(g, cv2.CV_32F, 2, 0, ksize=3)
     dyy = cv2.Sobel(g, cv2.CV_32F, 0, 2, ksize=3)
@@ -79,53 +86,72 @@ def _ridge(gray: NDArray[np.uint8], sigma_px: float, polarity: str) -> NDArray[n
     lo, hi = half_tr - disc, half_tr + disc  # eigenvalues, lo <= hi
     bright = np.maximum(-lo, 0.0) - np.maximum(hi, 0.0)  # strongly curved down across, flat along
     dark = np.maximum(hi, 0.0) - np.maximum(-lo, 0.0)
-    r = {"bright": bright, "dark": dark, "any": np.maximum(bright, dark)}[polarity]
-    return np.maximum(r, 0.0) * sigma_px**2  # scale-normalised
+    r = {"bright": bright, "dark": dark, "any": np.maximum(bright, dark)}[polarity] * np.float32(sigma_px**2)
+    if not with_noise:
+        return np.maximum(r, 0.0)  # scale-normalised
+    grad = np.abs(cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3)) + np.abs(cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3))
+    return np.maximum(r, 0.0), r, grad
 
 
 def segment_needle(
     gray: NDArray[np.uint8],
     band: NDArray[np.bool_],
     *,
-    sigma_px: float = 1.0,
+    sigma_px: float | tuple[float, ...] = 1.0,
     polarity: Literal["bright", "dark", "any"] = "bright",
     threshold_sigmas: float = 6.0,
+    relative_threshold: float = 0.45,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Pixels of a thin wire inside a band of an image, and their ridge strengths.
+    """Pixels of a thin wire inside a band of an image, and their ridge strengths (signal to noise).
 
     Parameters
     ----------
     gray : ndarray, shape (h, w), uint8
     band : ndarray of bool, shape (h, w)
         Where to look.
-    sigma_px : float
-        Scale of the ridge filter (pixels), about the image blur.
+    sigma_px : float or tuple of float
+        Scale(s) of the ridge filter (pixels), about the image blur; with several, each pixel keeps its
+        best signal to noise over them (a sharp one-pixel wire wants a finer scale than a blurred one).
     polarity : {"bright", "dark", "any"}
         A wire brighter or darker than its surroundings.
     threshold_sigmas : float
-        Pixels are kept whose strength exceeds this many standard deviations of the response outside
-        the band (and its 99.5th percentile there, and a quarter of the band's strongest).
+        Pixels are kept whose strength exceeds this many noise levels (and ``relative_threshold`` of
+        the band's strongest). The noise level is a robust spread (1.4826 MAD) of the unclipped response outside
+        the band, in the same crop, where the image is flattest (gradient below its median): the crop
+        may hold marker borders, the jaws or a textured background, whose strong responses would swamp
+        a standard deviation or a percentile.
+    relative_threshold : float
+        Fraction of the band's strongest response a pixel needs: the wire's flanks and faint clutter
+        fall below it (0.45 measured best on renders, against 0.25 and 0.35: tip error p95 0.41 mm
+        against 0.66 and 0.50 on 30 of the benchmark's grasps).
 
     Returns
     -------
     pixels : ndarray, shape (n, 2)
         ``(x, y)`` pixel coordinates.
     strength : ndarray, shape (n,)
+        In noise levels.
     """
     ys, xs = np.nonzero(band)
     if len(xs) == 0:
         return np.zeros((0, 2)), np.zeros(0)
     x0, x1, y0, y1 = max(xs.min() - 12, 0), xs.max() + 13, max(ys.min() - 12, 0), ys.max() + 13
-    r = _ridge(gray[y0:y1, x0:x1], sigma_px, polarity)
-    vals = r[ys - y0, xs - x0]
-    # The noise level: the response outside the band, in the same crop (the band holds the needle).
-    outside = np.ones(r.shape, bool)
-    outside[ys - y0, xs - x0] = False
-    noise = r[outside]
-    level = float(np.percentile(noise, 99.5)) if noise.size > 50 else 0.0
-    thr = max(level, threshold_sigmas * float(np.std(noise)) if noise.size > 50 else 0.0, 0.25 * float(vals.max()))
-    keep = vals > thr
-    return np.column_stack([xs[keep], ys[keep]]).astype(float), vals[keep].astype(float)
+    outside, snr = None, None
+    for sg in np.atleast_1d(np.asarray(sigma_px, dtype=float)):
+        r, raw, grad = _ridge(gray[y0:y1, x0:x1], float(sg), polarity, with_noise=True)
+        if outside is None:
+            outside = np.ones(r.shape, bool)
+            outside[ys - y0, xs - x0] = False
+        spread = 0.0
+        if np.count_nonzero(outside) > 100:
+            flat = outside & (grad <= np.median(grad[outside]))
+            noise = raw[flat]
+            spread = 1.4826 * float(np.median(np.abs(noise - np.median(noise))))
+        v = r[ys - y0, xs - x0] / max(spread, 1e-3)
+        snr = v if snr is None else np.maximum(snr, v)
+    thr = max(threshold_sigmas, relative_threshold * float(snr.max()))
+    keep = snr > thr
+    return np.column_stack([xs[keep], ys[keep]]).astype(float), snr[keep].astype(float)
 
 
 def _arc_band(rig: StereoRig, v: int, T_cam_needle_list, needle: NeedleSpec, width_px: float):
@@ -152,10 +178,12 @@ def detect_needle_grasp(
     slip_rad: float = 0.5,
     tilt_rad: float = 0.35,
     band_px: float = 4.0,
-    sigma_px: float = 1.3,
+    sigma_px: float | tuple[float, ...] = (0.7, 1.3),
     polarity: Literal["bright", "dark", "any"] = "bright",
     min_pixels: int = 8,
     grasp_sigma_m: float = 3e-4,
+    min_inlier_share: float = 0.9,
+    tool_covariance: NDArray[np.float64] | None = None,
 ) -> NeedleGrasp:
     """Measure ``T_tool_needle`` from a stereo pair and the holding tool's pose.
 
@@ -174,9 +202,9 @@ def detect_needle_grasp(
         ``y``), from the nominal grasp: the search band covers these.
     band_px : float
         Half-width of the search band around the predicted arcs (pixels).
-    sigma_px : float
-        Ridge filter scale (pixels): a little above the image blur (1.3 measured best on renders blurred
-        by 1.0-1.3 px, against 1.0 and 1.5).
+    sigma_px : float or tuple of float
+        Ridge filter scale(s) (pixels), see :func:`segment_needle`: 1.3 suits renders blurred by 1.0-1.3 px
+        (measured best against 1.0 and 1.5), 0.7 the simulated cell's sharp one-pixel wire.
     polarity : {"bright", "dark", "any"}
         The needle is brighter (polished steel under light) or darker than what is behind it.
     min_pixels : int
@@ -185,6 +213,15 @@ def detect_needle_grasp(
         How far (1 sigma, m) the wire may sit from the nominal grasp point other than by sliding along
         its arc or tilting: the jaws clamp it. A prior in the fit, worth one pixel of residual per sigma;
         it anchors the needle's depth, which stereo alone measures poorly on an 8 mm needle.
+    min_inlier_share : float
+        Share of each view's needle pixels the fitted arc must pass within 2 px of; below it, the
+        segmentation took clutter for wire and no grasp is reported.
+    tool_covariance : ndarray, shape (6, 6), optional
+        Covariance of ``T_cam_tool`` (:attr:`~visuoteach.vision.records.ToolPose.covariance`: translation
+        first, in the tool frame, i.e. at the jaws). The needle is measured in the images, so where the
+        tool pose is uncertain the grasp prior widens by it (per tool axis, in quadrature): the needle
+        then follows its pixels rather than a jaw position that is itself off. Without it the tool pose
+        is taken as exact.
 
     Returns
     -------
@@ -193,12 +230,19 @@ def detect_needle_grasp(
     Raises
     ------
     NeedleNotFoundError
-        Fewer than ``min_pixels`` needle pixels in a view, or the fit does not converge onto them.
+        Fewer than ``min_pixels`` needle pixels in a view, or the fitted arc leaves more than
+        ``1 - min_inlier_share`` of a view's needle pixels (clutter, or no convergence onto them).
     InvalidInputError
         Images of the wrong size.
     """
     T_nom = needle.T_tool_needle() if T_tool_needle_nominal is None else se3.as_pose(T_tool_needle_nominal)
     T_cam_tool = se3.as_pose(T_cam_tool, "needle grasp: T_cam_tool")
+    prior_sigma_m = np.full(3, float(grasp_sigma_m))
+    if tool_covariance is not None:
+        cov = np.asarray(tool_covariance, dtype=float)
+        if cov.shape != (6, 6) or not np.all(np.isfinite(cov)):
+            raise InvalidInputError(f"needle grasp: tool_covariance must be a finite 6x6 matrix, got {cov.shape}")
+        prior_sigma_m = np.sqrt(grasp_sigma_m**2 + np.clip(np.diag(cov)[:3], 0.0, None))
     grays = []
     for v, im in enumerate(images):
         w, h = (rig.left, rig.right)[v].image_size
@@ -260,7 +304,7 @@ def detect_needle_grasp(
             d = cv2.remap(dts[v], qa[:, 0:1], qa[:, 1:2], cv2.INTER_LINEAR, borderValue=50.0).ravel()
             out.append(0.5 * d.astype(float))
         # The jaws clamp the wire: the needle cannot move far from them other than along its arc.
-        out.append(np.asarray(x[3:6]) / grasp_sigma_m)
+        out.append(np.asarray(x[3:6]) / prior_sigma_m)
         return np.concatenate(out)
 
     opts = dict(loss="soft_l1", f_scale=1.0, x_scale=[0.1, 0.1, 0.1, 1e-3, 1e-3, 1e-3])
@@ -273,12 +317,18 @@ def detect_needle_grasp(
     for v in (0, 1):
         q = cams[v].project(se3.transform_points(T_views[v] @ T, dense))
         res.append(np.sqrt(((px[v][:, None, :] - q[None, :, :]) ** 2).sum(-1).min(1)))
+        # The arc must account for (nearly) every needle pixel of each view: pixels it leaves are clutter
+        # the segmentation took for wire (a textured background's bright strips, the jaws), which may
+        # have pulled the fit; then the grasp is not reported. (On renders every pixel is within 2 px.)
+        share = float(np.mean(res[-1] < 2.0))
+        if share < min_inlier_share:
+            side = "left" if v == 0 else "right"
+            raise NeedleNotFoundError(
+                f"needle grasp: the arc fit leaves {100 * (1 - share):.0f} % of the needle pixels in the {side}"
+                f" image more than 2 px off (clutter near the jaws); need at most {100 * (1 - min_inlier_share):.0f} %"
+            )
     res = np.concatenate(res)
     inl = res < 2.0
-    if np.mean(inl) < 0.5:
-        raise NeedleNotFoundError(
-            f"needle grasp: the arc fit does not match the needle pixels (only {100 * np.mean(inl):.0f} % within 2 px)"
-        )
     return NeedleGrasp(
         T_tool_needle=T_tool_needle,
         T_cam_needle=T,
