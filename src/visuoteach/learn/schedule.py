@@ -15,7 +15,9 @@ otherwise. The paper's cases overlap (a small ``v_t`` with a large ``v_r``, or t
 both (``v_t < 5 mm`` and ``v_r < 0.1 rad``) and end-point driven where they varied in either: a hand
 carrying a tool through free space varies in position by centimetres while keeping its orientation to a
 few degrees, and reading the paper's "or" for the slow case would play every such move slowly.
-``overlap="slowest"`` takes the slowest ratio that applies (accuracy first, the cycle slower). Each tool gets its own schedule (its trajectory is relative to the object
+``overlap="slowest"`` takes the slowest ratio that applies (accuracy first, the cycle slower).
+
+Each tool gets its own schedule (its trajectory is relative to the object
 or the task frame, so it may run at its own rate inside a primitive); for lock-step playback of a
 primitive the slowest ratio over its moving tools is taken at each phase. The thresholds are
 :class:`SpeedThresholds`.
