@@ -283,3 +283,28 @@ def test_unreachable_command_aborts():
     t, T = _line(2.0, 0.05, direction=_base_x_in_slot(cell))
     o = _fault_run(cell, PrimitiveReference("p", (ToolTrack("A", t, T, frame="slot"),))).outcomes[0]
     assert (o.reason, o.robot) == ("unreachable", "A") and "out of reach" in o.detail
+
+
+def test_reference_faster_than_the_servo_limits_is_slowed_not_lagged():
+    # A 1.2 rad turn in 0.6 s peaks near 3.75 rad/s, well above the 1 rad/s servo limit: the speed override
+    # slows the reference clock so the tool follows (small true error); without it the tool lags behind.
+    s = np.linspace(0.0, 1.0, 61)
+    turn = 1.2 * (10 * s**3 - 15 * s**4 + 6 * s**5)
+    T = se3.from_rotvec(turn[:, None] * [0.0, 0.0, 1.0], np.zeros((len(s), 3)))
+    prim = PrimitiveReference("turn", (ToolTrack("A", s * 0.6, T, frame="slot"),))
+    out = {}
+    for fraction in (0.8, None):
+        cell = _cell(4)
+        ex = _executor(cell, limits=ServoLimits(max_angular_speed_rad_s=1.0), speed_fraction=fraction)
+        plan = ex._plan(prim, {"slot": cell.true_T_cam_tool("tool_A")}, {})
+        omega = np.linalg.norm(plan["A"]["twists"][:, 3:], axis=1)
+        res = ex.run(TaskReference((prim,)), frames={"slot": cell.true_T_cam_tool("tool_A")})
+        tr = res.traces["A"]
+        lag = max(se3.rotation_angle(a, b) for a, b in zip(tr.T_cam_tool, tr.T_cam_target, strict=True))
+        out[fraction] = (omega.max(), res.outcomes[0].duration_s, lag)
+    (w_slow, d_slow, e_slow), (w_raw, d_raw, e_raw) = out[0.8], out[None]
+    assert w_raw > 3.0 and w_slow <= 0.8 * 1.0 * 1.05  # the planned reference obeys the limit
+    assert d_slow > d_raw + 0.5  # it took longer ...
+    assert e_slow < 0.5 * e_raw  # ... and the tool's orientation kept up with it
+    with pytest.raises(InvalidInputError, match="speed_fraction"):
+        _executor(_cell(), speed_fraction=1.5)

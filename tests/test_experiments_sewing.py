@@ -19,6 +19,7 @@ from visuoteach.experiments.sewing import (
     run_stitches,
     start_posture,
     summarise,
+    task_start_q,
 )
 from visuoteach.geometry import se3
 from visuoteach.learn.task import TaskModel
@@ -87,6 +88,25 @@ def test_start_posture_flips_the_wrist_only_when_it_gives_joint_7_room(robots):
     # Arm A's own home: its flipped wrist would leave joint 5 a quarter radian from its limit: not taken.
     _, flipped = start_posture(r, q, (0.0, 1.0))
     assert not flipped
+
+
+def test_task_start_puts_each_tool_at_its_first_reference_pose_with_joint_7_room(robots, learnt):
+    from visuoteach.experiments.sewing import _joint7_room, nominal_grasp
+    from visuoteach.sim.layout import T_WORLD_MANDREL
+
+    ref = task_reference(learnt[1], {"driver_a": "A", "driver_b": "B"})
+    for a in ("A", "B"):
+        r = robots.robots[a]
+        grasp = nominal_grasp(robots.cell.needle, a)
+        roll = flange_roll_range(ref, a, r.T_ee_tool, grasp)
+        q = task_start_q(r, ref, grasp, robots.cell.arms[a].q_home, roll)
+        tr = next(t for t in ref.primitives[0].tracks if t.robot == a)
+        T = tr.T_frame_target[0] if tr.target == "tool" else tr.T_frame_target[0] @ se3.inv(grasp)
+        T_want = se3.inv(r.nominal_T_world_base()) @ T_WORLD_MANDREL @ T
+        T_got = r.forward_kinematics(q) @ r.T_ee_tool
+        assert se3.translation_distance(T_got, T_want) < 1e-4 and se3.rotation_angle(T_got, T_want) < 1e-3
+        assert _joint7_room(r, q, roll) > -0.5  # joint 7 itself has room (the margin counts joint 5 too)
+        assert r.joint_limits[6, 0] < q[6] + roll[0] and q[6] + roll[1] < r.joint_limits[6, 1]
 
 
 @pytest.fixture(scope="module")

@@ -245,3 +245,30 @@ def test_version_1_files_still_load(sewing, tmp_path):
         for tool in p.streams:
             assert isinstance(q.streams[tool].chart, TangentChart)
             np.testing.assert_allclose(q.streams[tool].T, p.streams[tool].T, atol=1e-12)
+
+
+def test_k_is_raised_until_the_mean_follows_the_demonstrations(sewing):
+    # With the cross-validated K alone some streams of the synthetic sewing task keep K = 1 (a straight line
+    # in phase); raised, every moving stream's GMR mean follows the aligned demonstrations' mean closely.
+    demos, model = sewing
+    plain = fit_task(demos, mean_tol_m=None, **FAST)
+
+    def worst(m):
+        out = []
+        for p in m.primitives:
+            for st in p.streams.values():
+                if st.static:
+                    continue
+                target = np.mean(
+                    [np.column_stack([np.interp(st.s, s_i, x_i[:, j]) for j in range(3)]) for s_i, x_i in st.demos],
+                    axis=0,
+                )
+                out.append(np.abs(st.mean[:, :3] - target).max())
+        return np.array(out)
+
+    w_plain, w_raised = worst(plain), worst(model)
+    assert np.all(w_raised <= w_plain + 0.1e-3)  # no stream follows worse (a raise for rotation may shift it)
+    assert (w_plain - w_raised).max() > 0.5e-3  # and some follow much better
+    ks = [(s.k, q.k) for p, pp in zip(model.primitives, plain.primitives, strict=True)
+          for s, q in zip(p.streams.values(), pp.streams.values(), strict=True) if not s.static]  # fmt: skip
+    assert all(k >= k0 for k, k0 in ks) and any(k > k0 for k, k0 in ks)

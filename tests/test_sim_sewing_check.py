@@ -290,3 +290,50 @@ def test_a_needle_too_small_for_the_slots_is_refused():
     # 2 mm across cannot reach from one slot to the other (their near edges are 3 mm apart).
     with pytest.raises(InvalidInputError, match=r"cannot pass|misses"):
         solve_stitch_geometry(DESIGN, NeedleSpec(radius_m=0.001))
+
+
+AXIAL = MandrelDesign.regular(pair_direction="axial", slot_length_m=0.006, slot_width_m=0.003, pair_spacing_m=0.006)
+
+
+def test_wall_distance_over_slots_across_the_axis_matches_sampled_oracle(rng):
+    # An axial pair's slots run around the circumference: their side walls are the planes z = z_s +- hw.
+    s = AXIAL.slot(AXIAL.pairs[2][0])
+    a = np.arctan2(s.T_mandrel_slot[1, 2], s.T_mandrel_slot[0, 2])
+    z0, hw = s.T_mandrel_slot[2, 3], s.width_m / 2
+    R, Ri, step = AXIAL.outer_radius_m, AXIAL.outer_radius_m - AXIAL.wall_m, 2e-5
+    pts = []
+    zz = np.arange(z0 - 3e-3, z0 + 3e-3, step)
+    for rc in (R, Ri):  # the two surfaces, outside the slot's strip
+        ang = np.arange(a - 0.15, a + 0.15, step / rc)
+        A, Z = np.meshgrid(ang, zz[np.abs(zz - z0) >= hw])
+        pts.append(np.column_stack([rc * np.cos(A.ravel()), rc * np.sin(A.ravel()), Z.ravel()]))
+    for zs in (z0 - hw, z0 + hw):  # the side walls
+        ang = np.arange(a - 0.15, a + 0.15, step / R)
+        A, Rho = np.meshgrid(ang, np.arange(Ri, R, step))
+        pts.append(
+            np.column_stack([Rho.ravel() * np.cos(A.ravel()), Rho.ravel() * np.sin(A.ravel()), np.full(A.size, zs)])
+        )
+    tree = cKDTree(np.concatenate(pts))
+    n = 3000
+    rho = rng.uniform(10.4e-3, 12.6e-3, n)
+    ang = a + rng.uniform(-0.05, 0.05, n)
+    z = z0 + rng.uniform(-2.5e-3, 2.5e-3, n)
+    q = np.column_stack([rho * np.cos(ang), rho * np.sin(ang), z])
+    d = wall_distance(AXIAL, q, reach_m=0.001)
+    oracle, _ = tree.query(q)
+    inside = (rho >= Ri) & (rho <= R) & (np.abs(z - z0) >= hw)
+    oracle = np.where(inside, -oracle, oracle)
+    ok = np.abs(oracle) < 0.9e-3
+    assert ok.sum() > 1000 and (oracle[ok] < 0).sum() > 100 and (oracle[ok] > 0).sum() > 100
+    np.testing.assert_array_equal(np.sign(d[ok]), np.sign(oracle[ok]))
+    assert np.abs(d[ok] - oracle[ok]).max() < 3e-5  # the oracle's sampling is 20 um
+
+
+def test_axial_stitch_geometry_passes_both_slots_with_clearance():
+    geo = solve_stitch_geometry(AXIAL, NEEDLE, 0.0)
+    assert geo.clearance_m > 0.5e-3  # 3 mm slots: over twice the circumferential design's
+    T_ms = AXIAL.T_mandrel_stitch(5)
+    for phi, slot_id in ((geo.phi_entry, AXIAL.pairs[5][0]), (geo.phi_exit, AXIAL.pairs[5][1])):
+        tip = se3.transform_points(T_ms @ geo.T_stitch_needle(phi), NEEDLE.tip)
+        slot = AXIAL.slot(slot_id)
+        assert slot.contains(se3.transform_points(se3.inv(slot.T_mandrel_slot), tip)[None], NEEDLE.wire_radius_m)[0]

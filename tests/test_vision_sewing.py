@@ -55,3 +55,34 @@ def test_bad_designs():
         MandrelDesign.regular(rings_z_m=(0.029,))
     with pytest.raises(InvalidInputError, match="unknown keys"):
         MandrelDesign.from_yaml({"radius": 1})
+
+
+def test_axial_pairs_and_the_packaged_design():
+    d = MandrelDesign.regular(pair_direction="axial", slot_length_m=0.006, slot_width_m=0.003, pair_spacing_m=0.006)
+    for k, (a, b) in enumerate(d.pairs):
+        Ta, Tb = d.slots[a].T_mandrel_slot, d.slots[b].T_mandrel_slot
+        # One behind the other along the axis, the entry towards +z; long sides around the circumference.
+        np.testing.assert_allclose(Ta[:3, 2], Tb[:3, 2], atol=1e-12)
+        assert Ta[2, 3] - Tb[2, 3] == pytest.approx(0.006)
+        assert abs(Ta[2, 0]) < 1e-12 and Ta[:3, 1] @ [0, 0, 1] == pytest.approx(1.0)
+        T = d.T_mandrel_stitch(k)
+        np.testing.assert_allclose(T[:3, 0], [0.0, 0.0, -1.0], atol=1e-12)  # entry to exit
+        np.testing.assert_allclose(T[:3, 2], Ta[:3, 2], atol=1e-12)
+    with pytest.raises(InvalidInputError, match="overlap"):
+        MandrelDesign.regular(pair_direction="axial", slot_length_m=0.012)  # neighbours around a ring touch
+    with pytest.raises(InvalidInputError, match="pair_direction"):
+        MandrelDesign.regular(pair_direction="diagonal")
+    design, _ = load_sewing_objects()
+    assert np.abs(design.T_mandrel_stitch(0)[2, 0]) == pytest.approx(1.0)  # the packaged design is axial
+
+
+def test_flipped_grasp_holds_the_needle_from_the_other_side():
+    needle = NeedleSpec()
+    th = np.pi - needle.grasp_angle_rad
+    T, F = needle.T_tool_needle(th), needle.T_tool_needle(th, flipped=True)
+    grasp = needle.points(theta=np.array([th]))[0]
+    np.testing.assert_allclose(se3.transform_points(F, grasp), 0.0, atol=1e-15)  # still at the jaws
+    np.testing.assert_allclose(F[:3, 2], -T[:3, 2], atol=1e-15)  # the needle's axis against the shaft
+    np.testing.assert_allclose(F[:3, 3], T[:3, 3], atol=1e-15)  # its centre on the same side of the jaws
+    tangent = np.array([-np.sin(th), np.cos(th), 0.0])
+    assert abs(F[:3, :3] @ tangent @ [0.0, 1.0, 0.0]) == pytest.approx(1.0)  # the wire crosses the jaws

@@ -263,6 +263,37 @@ class TaskModel:
 # -- fitting -------------------------------------------------------------------------------------------
 
 
+def _follow_mean(fit, mean, cov, X, groups, s_ref, feats, phases, tool, k_values, tol_m, tol_rad, fit_kwargs):
+    """Raise K until the GMR mean follows the aligned demonstrations' mean (see ``fit_task``'s
+    ``mean_tol_m``); returns the fit, mean and covariance kept."""
+    target = np.mean(
+        [
+            np.column_stack([np.interp(s_ref, ph[tool], f[tool][:, j]) for j in range(f[tool].shape[1])])
+            for ph, f in zip(phases, feats, strict=True)
+        ],
+        axis=0,
+    )
+
+    def miss(m):
+        return max(np.abs(m[:, :3] - target[:, :3]).max() / tol_m, np.abs(m[:, 3:] - target[:, 3:]).max() / tol_rad)
+
+    best = (miss(mean), fit, mean, cov)
+    for k in sorted(int(k) for k in k_values):
+        if best[0] <= 1.0:
+            break
+        if k <= fit.k:
+            continue
+        try:
+            f2 = fit_gmm(X, groups, k_values=[k], **fit_kwargs)
+        except InvalidInputError:
+            break  # too many components for the samples
+        m2, c2 = GMR(f2.gmm).predict(s_ref)
+        e2 = miss(m2)
+        if e2 < best[0]:
+            best = (e2, f2, m2, c2)
+    return best[1], best[2], best[3]
+
+
 def fit_task(
     demos: Sequence[Demonstration],
     *,
@@ -277,6 +308,8 @@ def fit_task(
     transition: float = 0.05,
     static_translation_m: float = 0.002,
     static_rotation_rad: float = 0.02,
+    mean_tol_m: float | None = 0.5e-3,
+    mean_tol_rad: float = float(np.radians(1.0)),
     progress: Callable[[int, int, str], None] | None = None,
 ) -> TaskModel:
     """Learn a task model from demonstrations (the steps in the module docstring).
@@ -307,6 +340,14 @@ def fit_task(
         Speed schedule (:func:`~visuoteach.learn.schedule.speed_schedule`).
     static_translation_m, static_rotation_rad
         Static-tool tolerances (:func:`~visuoteach.demo.frames.object_centric`).
+    mean_tol_m, mean_tol_rad
+        K is raised above the cross-validated one (up to the largest of ``k_values``) until the GMR mean
+        follows the aligned demonstrations' mean within these everywhere (m, rad), or stops improving:
+        held-out likelihood measures how well the mixture models the spread, not whether its mean
+        follows the path. With few demonstrations that vary a lot at one end (a free hand's start),
+        cross-validation picks K = 1, a straight line in phase, and the mean of a curved approach then
+        misses its end by millimetres (6.6 mm at the handover on the sewing task). None: the
+        cross-validated K alone.
     progress : callable, optional
         ``progress(done, total, description)`` after each fitted stream (for progress bars).
 
@@ -379,6 +420,11 @@ def fit_task(
             except InvalidInputError as exc:
                 raise InvalidInputError(f"{where}: {exc}") from exc
             mean, cov = GMR(fit.gmm).predict(s_ref)
+            if mean_tol_m is not None and not static[tool]:
+                fit, mean, cov = _follow_mean(
+                    fit, mean, cov, X, groups, s_ref, feats, phases, tool, k_values, mean_tol_m, mean_tol_rad,
+                    dict(n_folds=n_folds, reg_covar=reg_covar),
+                )  # fmt: skip
             st0 = streams[0][tool]
             grasp = se3.mean(np.stack([st[tool].T_tool_subject for st in streams]))
             models[tool] = StreamModel(

@@ -26,7 +26,7 @@ File format: under the mandrel tool (``tools.mandrel.design``) and a top-level `
 .. code-block:: yaml
 
     objects:
-      needle: {radius_m: 0.004, arc_rad: 3.14159, wire_radius_m: 0.00025, grasp_angle_rad: 0.2}
+      needle: {radius_m: 0.004, arc_rad: 3.14159, wire_radius_m: 0.00025, grasp_angle_rad: 0.3}
     tools:
       mandrel:
         ...
@@ -37,7 +37,7 @@ File format: under the mandrel tool (``tools.mandrel.design``) and a top-level `
           pair_direction: axial    # entry and exit slots one behind the other along the axis
           slot_length_m: 0.006     # across the stitch (around the circumference, for axial pairs)
           slot_width_m: 0.003      # along the stitch
-          pair_spacing_m: 0.0065   # entry to exit slot centre, along the surface
+          pair_spacing_m: 0.006    # entry to exit slot centre, along the surface
           rings_z_m: [-0.015, 0.0, 0.015]
           pairs_per_ring: 8
 
@@ -84,7 +84,7 @@ class NeedleSpec:
     radius_m: float = 0.004
     arc_rad: float = float(np.pi)
     wire_radius_m: float = 0.00025
-    grasp_angle_rad: float = 0.2
+    grasp_angle_rad: float = 0.3
 
     def points(self, n: int = 64, theta: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
         """Points on the arc in the needle frame (m), from tail to tip, shape (n, 3)."""

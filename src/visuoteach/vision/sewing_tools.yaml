@@ -7,7 +7,7 @@
 version: 1
 objects:
   # The curved needle (format: visuoteach/vision/sewing.py): a half circle 8 mm across.
-  needle: {radius_m: 0.004, arc_rad: 3.141592653589793, wire_radius_m: 0.00025, grasp_angle_rad: 0.2}
+  needle: {radius_m: 0.004, arc_rad: 3.141592653589793, wire_radius_m: 0.00025, grasp_angle_rad: 0.3}
 tools:
   driver_a:
     dictionary: DICT_4X4_50
@@ -38,6 +38,6 @@ tools:
       pair_direction: axial
       slot_length_m: 0.006
       slot_width_m: 0.003
-      pair_spacing_m: 0.0065
+      pair_spacing_m: 0.006
       rings_z_m: [-0.015, 0.0, 0.015]
       pairs_per_ring: 8
