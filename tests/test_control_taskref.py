@@ -100,6 +100,6 @@ def test_a_tool_in_the_object_frame_during_a_static_hold_uses_where_the_object_w
     )
     ref = task_reference(m, {"A": "A", "B": "B"})
     a = next(tr for tr in ref.primitives[3].tracks if tr.robot == "A")
-    T_end, _ = p3.streams["B"].at(1.0)
+    T_end = p3.streams["B"].T[-1:]  # the stored reference's end (pinned to the demonstrations)
     assert a.frame == "mandrel"
     assert np.allclose(a.T_frame_target, T_end[0] @ a4.T)

@@ -133,15 +133,17 @@ def _in_task_frame(model: TaskModel, prim: PrimitiveModel, st: StreamModel) -> t
         holder = holders[0]
         if holder.static:
             return holder.frame, np.broadcast_to(holder.T[0], st.T.shape) @ st.T
-        T_task_obj, _ = holder.at(st.s)
+        # The holder's stored reference (its ends pinned to the demonstrations, as the stream's are), at
+        # the stream's phases.
+        same = holder.s.shape == st.s.shape and np.allclose(holder.s, st.s)
+        T_task_obj = holder.T if same else holder.at(st.s)[0]
         return holder.frame, T_task_obj @ st.T
     # The holder holds still (a hold, learnt as a static tool): the object stays where the last primitive
     # that moved it left it.
     for prev in reversed(model.primitives[: prim.index]):
         moved = [o for o in prev.streams.values() if o.subject == model.object and o.frame != model.object]
         if moved:
-            T_end, _ = moved[0].at(1.0)
-            return moved[0].frame, T_end[0] @ st.T
+            return moved[0].frame, moved[0].T[-1] @ st.T
     raise InvalidInputError(
         f"task reference: primitive {prim.index + 1}, tool {st.tool!r} is learnt in the frame of "
         f"{model.object!r}, which no tool holds in a task frame in that primitive or before"

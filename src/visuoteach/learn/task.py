@@ -263,16 +263,36 @@ class TaskModel:
 # -- fitting -------------------------------------------------------------------------------------------
 
 
-def _follow_mean(fit, mean, cov, X, groups, s_ref, feats, phases, tool, k_values, tol_m, tol_rad, fit_kwargs):
-    """Raise K until the GMR mean follows the aligned demonstrations' mean (see ``fit_task``'s
-    ``mean_tol_m``); returns the fit, mean and covariance kept."""
-    target = np.mean(
+def _aligned_mean(s_ref, feats, phases, tool) -> NDArray[np.float64]:
+    """The demonstrations' mean features at the reference phases (each interpolated on its aligned phase)."""
+    return np.mean(
         [
             np.column_stack([np.interp(s_ref, ph[tool], f[tool][:, j]) for j in range(f[tool].shape[1])])
             for ph, f in zip(phases, feats, strict=True)
         ],
         axis=0,
     )
+
+
+def _pin_ends(mean: NDArray[np.float64], target: NDArray[np.float64], s: NDArray[np.float64], width: float):
+    """Blend the GMR mean into the demonstrations' aligned mean over ``width`` of phase at each end (a
+    raised cosine, 1 at the ends): where a primitive ends the jaws act (a grasp closes on the needle, a
+    handover), and the demonstrations agree there to a fraction of a millimetre; GMR, a smooth regression
+    on phase, rounds off the last sharp millimetres of an approach (1.6 mm at A's re-grasp on the sewing
+    task, whatever K)."""
+    if width <= 0:
+        return mean
+    w = np.zeros_like(s)
+    for d in (s, 1.0 - s):
+        x = np.clip(1.0 - d / width, 0.0, 1.0)
+        w = np.maximum(w, 0.5 - 0.5 * np.cos(np.pi * x))
+    return mean + w[:, None] * (target - mean)
+
+
+def _follow_mean(fit, mean, cov, X, groups, s_ref, feats, phases, tool, k_values, tol_m, tol_rad, fit_kwargs):
+    """Raise K until the GMR mean follows the aligned demonstrations' mean (see ``fit_task``'s
+    ``mean_tol_m``); returns the fit, mean and covariance kept."""
+    target = _aligned_mean(s_ref, feats, phases, tool)
 
     def miss(m):
         return max(np.abs(m[:, :3] - target[:, :3]).max() / tol_m, np.abs(m[:, 3:] - target[:, 3:]).max() / tol_rad)
@@ -310,6 +330,7 @@ def fit_task(
     static_rotation_rad: float = 0.02,
     mean_tol_m: float | None = 0.5e-3,
     mean_tol_rad: float = float(np.radians(1.0)),
+    end_blend: float = 0.05,
     progress: Callable[[int, int, str], None] | None = None,
 ) -> TaskModel:
     """Learn a task model from demonstrations (the steps in the module docstring).
@@ -348,6 +369,9 @@ def fit_task(
         cross-validation picks K = 1, a straight line in phase, and the mean of a curved approach then
         misses its end by millimetres (6.6 mm at the handover on the sewing task). None: the
         cross-validated K alone.
+    end_blend : float
+        Over this much phase at each end of a moving stream the reference is blended into the
+        demonstrations' aligned mean (where the jaws act; see ``_pin_ends``); 0: the GMR mean throughout.
     progress : callable, optional
         ``progress(done, total, description)`` after each fitted stream (for progress bars).
 
@@ -425,6 +449,8 @@ def fit_task(
                     fit, mean, cov, X, groups, s_ref, feats, phases, tool, k_values, mean_tol_m, mean_tol_rad,
                     dict(n_folds=n_folds, reg_covar=reg_covar),
                 )  # fmt: skip
+            if end_blend > 0 and not static[tool]:
+                mean = _pin_ends(mean, _aligned_mean(s_ref, feats, phases, tool), s_ref, end_blend)
             st0 = streams[0][tool]
             grasp = se3.mean(np.stack([st[tool].T_tool_subject for st in streams]))
             models[tool] = StreamModel(
