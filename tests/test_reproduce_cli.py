@@ -159,7 +159,8 @@ def test_the_servo_channels_agree_with_each_other_and_the_truth(servo_run):
             i = np.flatnonzero(rl.reference.t <= rec.outcome.t_end)[-1]
             j = int(np.argmin(np.abs(tt - rl.reference.t[i])))
             want = se3.translation_distance(rl.reference.T[i], T_cam_world @ log.truth[tool].T[j])
-            assert e == pytest.approx(float(want), abs=1e-9)
+            # (to a tick: at a primitive boundary two ticks share a time and either may be taken)
+            assert e == pytest.approx(float(want), abs=2e-5)
             # The servo believed itself within a few mm of the reference; the truth is within a few mm too
             # (calibration, registration and tracking errors): a gross mismatch would be a frame mix-up.
             assert e < 0.01
