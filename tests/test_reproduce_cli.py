@@ -171,7 +171,7 @@ def test_the_servo_channels_agree_with_each_other_and_the_truth(servo_run):
         for rec in log.primitives:
             if not math.isnan(rec.true_final_error_m[r]):
                 i = np.flatnonzero(t <= rec.outcome.t_end)[-1]
-                assert true[i] == pytest.approx(rec.true_final_error_m[r], abs=1e-9)
+                assert true[i] == pytest.approx(rec.true_final_error_m[r], abs=2e-5)  # to a tick, as above
     for b in TRUTH_BODIES:
         assert len(log.truth[b]) >= len(log.robots["A"].measured) - 5
     # The first primitive's jaw commands, at its start: A closed on the needle, B open.
