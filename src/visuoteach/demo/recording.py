@@ -216,21 +216,25 @@ def _quat_xyzw(T: np.ndarray) -> tuple[float, float, float, float]:
     return (sign * q[0] / n, sign * q[1] / n, sign * q[2] / n, sign * q[3] / n)
 
 
-def _stamp_ns(t: float, what: str) -> int:
+def stamp_ns(t: float, what: str) -> int:
+    """A message time (s, finite, >= 0) as integer nanoseconds; ``what`` names it in the error."""
     if not math.isfinite(t) or t < 0:
         raise InvalidInputError(f"{what}: time must be finite and >= 0 s, got {t}")
     return round(t * 1e9)
 
 
-def _jsonable(value: Any) -> Any:
+def jsonable(value: Any) -> Any:
+    """``value`` with numpy arrays and scalars, tuples and paths turned into JSON's types (recursively)."""
     if isinstance(value, np.ndarray):
         return value.tolist()
     if isinstance(value, Mapping):
-        return {str(k): _jsonable(v) for k, v in value.items()}
+        return {str(k): jsonable(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
+        return [jsonable(v) for v in value]
     if isinstance(value, np.generic):
         return value.item()
+    if isinstance(value, Path):
+        return str(value)
     return value
 
 
@@ -275,7 +279,7 @@ class Recorder:
             )
         if self.path.exists():
             raise InvalidInputError(f"recording {self.path}: already exists, not overwriting")
-        meta = {"schema": SCHEMA_NAME, "version": SCHEMA_VERSION, **_jsonable(dict(metadata or {}))}
+        meta = {"schema": SCHEMA_NAME, "version": SCHEMA_VERSION, **jsonable(dict(metadata or {}))}
         meta["tools"] = tools
         self.tools = tuple(tools)
         self.metadata = meta
@@ -335,14 +339,14 @@ class Recorder:
         if pose.tool not in self._pose_conn:
             raise InvalidInputError(f"recording {self.path}: pose for unknown tool {pose.tool!r} (tools {self.tools})")
         if not pose.ok:
-            ns = _stamp_ns(pose.t, f"recording {self.path}: pose of {pose.tool!r}")
+            ns = stamp_ns(pose.t, f"recording {self.path}: pose of {pose.tool!r}")
             self._before_write(pose.t, ns)
             self._write_quality(pose, ns, "lost")
             return
         T = np.asarray(pose.T_cam_tool, dtype=float)
         if T.shape != (4, 4) or not np.isfinite(T).all() or np.abs(T[:3, :3].T @ T[:3, :3] - _EYE3).max() > 1e-6:
             se3.as_pose(T, f"recording {self.path}: pose of {pose.tool!r} at t={pose.t:.6f} s")  # raises, says why
-        ns = _stamp_ns(pose.t, f"recording {self.path}: pose of {pose.tool!r}")
+        ns = stamp_ns(pose.t, f"recording {self.path}: pose of {pose.tool!r}")
         self._before_write(pose.t, ns)
         x, y, z, w = _quat_xyzw(T)
         msg = self._Pose(
@@ -388,7 +392,7 @@ class Recorder:
         """Append a tool-state event."""
         if event.tool not in self._pose_conn:
             raise InvalidInputError(f"recording {self.path}: event for unknown tool {event.tool!r}")
-        ns = _stamp_ns(event.t, f"recording {self.path}: event of {event.tool!r}")
+        ns = stamp_ns(event.t, f"recording {self.path}: event of {event.tool!r}")
         self._before_write(event.t, ns)
         msg = self._Event(stamp=self._time(ns), tool=event.tool, state=1 if event.state == "closed" else 0)
         self._writer.write(self._event_conn, ns, self._ts.serialize_cdr(msg, TOOL_EVENT_TYPE))

@@ -63,7 +63,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
 from visuoteach.control.executor import ExecutionResult, PrimitiveOutcome
-from visuoteach.demo.recording import TOOL_EVENT_MSG, TOOL_EVENT_TOPIC, TOOL_EVENT_TYPE
+from visuoteach.demo.recording import TOOL_EVENT_MSG, TOOL_EVENT_TOPIC, TOOL_EVENT_TYPE, jsonable, stamp_ns
 from visuoteach.errors import InvalidInputError
 from visuoteach.geometry import se3
 
@@ -187,23 +187,7 @@ def typestore() -> Typestore:
 
 
 def _ns(t: float) -> int:
-    if not math.isfinite(t) or t < 0:
-        raise InvalidInputError(f"reproduction log: time must be finite and >= 0 s, got {t}")
-    return round(t * 1e9)
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, Mapping):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, Path):
-        return str(value)
-    return value
+    return stamp_ns(t, "reproduction log")
 
 
 @dataclass(frozen=True)
@@ -297,7 +281,7 @@ class ReproductionWriter:
             )
         self.robots = tuple(robots)
         self.record_rate_hz = record_rate_hz
-        meta = {"schema": SCHEMA_NAME, "version": SCHEMA_VERSION, **_jsonable(dict(metadata))}
+        meta = {"schema": SCHEMA_NAME, "version": SCHEMA_VERSION, **jsonable(dict(metadata))}
         meta["record_rate_hz"] = record_rate_hz
         meta["robot_names"] = list(self.robots)
         self.metadata = meta
@@ -504,7 +488,7 @@ class ReproductionWriter:
             failed_primitive=st.failed_primitive or "",
             cycle_time_s=float(st.cycle_time_s),
             primitive_durations_s=np.array(st.primitive_durations_s, dtype=float),
-            seeds_json=json.dumps(_jsonable(st.seeds)),
+            seeds_json=json.dumps(jsonable(st.seeds)),
             grasp_slip_rad=float(st.grasp_offset_rad[0]),
             grasp_tilt_rad=float(st.grasp_offset_rad[1]),
             grasp_source=st.grasp_source,
