@@ -676,7 +676,7 @@ def task_start_q(
     """The start posture of a robot for a task: joint positions that put its tool at its first reference
     pose, through the nominal layout (arm C presents every slot pair where pair 0 sits at
     :data:`~visuoteach.sim.layout.T_WORLD_MANDREL`), with the most room for joint 7 to turn over
-    ``roll_range`` (:func:`flange_roll_range`); solved from ``q_seed`` with joint 7 seeded a turn either
+    ``roll_range`` (:func:`flange_roll_range`); solved from ``q_seed`` with joint 7 seeded 1.5 and 3 rad either
     way, and each solution's wrist flip (:func:`start_posture`). ``start_posture(q_seed)`` when no pose
     is reachable inside the limits. Starting there, the executor's first approach is short and turns the
     flange little, so joint 7's room is what the task itself needs."""
