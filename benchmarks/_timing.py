@@ -19,6 +19,17 @@ def median_time_s(fn: Callable[[], object], repeat: int = 30, number: int = 1) -
     return times[len(times) // 2]
 
 
+def median_cpu_s(fn: Callable[[], object], repeat: int = 3) -> float:
+    """Median CPU time of this process for one call (s): less sensitive than wall time to other processes
+    sharing the machine's two cores."""
+    out = []
+    for _ in range(repeat):
+        t0 = time.process_time()
+        fn()
+        out.append(time.process_time() - t0)
+    return sorted(out)[len(out) // 2]
+
+
 def report(name: str, ours_s: float, baseline_s: float, baseline: str) -> None:
     """One line: our median, the baseline's, and the speed-up ratio (baseline / ours)."""
     print(

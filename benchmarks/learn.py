@@ -22,25 +22,14 @@ measured in the same process, and the accuracy figures behind them.
 from __future__ import annotations
 
 import sys
-import time
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from _timing import median_time_s, report
+from _timing import median_cpu_s, median_time_s, report
 from visuoteach.demo import Demonstration
 from visuoteach.geometry import se3
 from visuoteach.learn import fit_task
-
-
-def _cpu_s(fn, repeat: int = 3) -> float:
-    """Median CPU time of this process for one call (s): steadier than wall time on a shared machine."""
-    out = []
-    for _ in range(repeat):
-        t0 = time.process_time()
-        fn()
-        out.append(time.process_time() - t0)
-    return sorted(out)[len(out) // 2]
 
 
 def _turning_demos(n_demos: int, turn_rad: float, seed: int = 0) -> list[Demonstration]:
@@ -163,8 +152,8 @@ def main(quick: bool = False, model_path: str | None = None) -> None:
             f"   {name:<28} K={st.k:2d}  GMR mean vs aligned mean: max {err.max():6.2f} deg, mean {err.mean():6.2f} deg"
         )
     repeat = 1 if quick else 3
-    t_r = _cpu_s(lambda: fit_task(demos, **kw), repeat)
-    t_f = _cpu_s(lambda: fit_task(demos, fixed_chart_max_rad=np.pi, **kw), repeat)
+    t_r = median_cpu_s(lambda: fit_task(demos, **kw), repeat)
+    t_f = median_cpu_s(lambda: fit_task(demos, fixed_chart_max_rad=np.pi, **kw), repeat)
     report("fit_task (CPU)", t_r, t_f, "fixed chart")
     print("2. one reference query at a phase")
     st_r.at(0.3), st_f.at(0.3)  # build the GMR once

@@ -23,20 +23,9 @@ from sklearn.mixture import GaussianMixture
 from sklearn.model_selection import GroupKFold
 from threadpoolctl import threadpool_limits
 
-from _timing import median_time_s, report
+from _timing import median_cpu_s, median_time_s, report
 from visuoteach.demo.synthetic import sewing_demos
 from visuoteach.learn import GMR, fit_gmm, fit_task
-
-
-def _cpu_s(fn, repeat: int = 3) -> float:
-    """Median CPU time of this process for one call (s): less sensitive than wall time to other
-    processes sharing the two cores (the helpers' machine often runs at a load of 4-8)."""
-    out = []
-    for _ in range(repeat):
-        t0 = time.process_time()
-        fn()
-        out.append(time.process_time() - t0)
-    return sorted(out)[len(out) // 2]
 
 
 def _stream_data(model):
@@ -92,8 +81,8 @@ def main(quick: bool = False) -> None:
             return [fit_gmm(X, g) for X, g in data]
 
         ours_gmm = median_time_s(gmm_only, repeat=repeat)
-        cpu_full = _cpu_s(lambda: fit_task(demos, k_patience=None), repeat)
-        cpu_early = _cpu_s(lambda: fit_task(demos), repeat)
+        cpu_full = median_cpu_s(lambda: fit_task(demos, k_patience=None), repeat)
+        cpu_early = median_cpu_s(lambda: fit_task(demos), repeat)
         print(f"fit_task, whole pipeline, full scan K 1..10      wall {full:.2f} s   cpu {cpu_full:.2f} s")
         print(
             f"fit_task, default early stop (k_patience=3)      wall {early:.2f} s   cpu {cpu_early:.2f} s"
