@@ -46,9 +46,13 @@ HIDDEN_XYZ_M = np.array([0.0, 0.0, -10.0])  # where the calibration board waits,
 
 
 def quat_wxyz(R: NDArray[np.float64]) -> NDArray[np.float64]:
-    """MuJoCo's (w, x, y, z) quaternion of a rotation matrix."""
-    x, y, z, w = Rotation.from_matrix(R).as_quat()
-    return np.array([w, x, y, z])
+    """MuJoCo's (w, x, y, z) quaternion of a rotation matrix, shape (4,).
+
+    MuJoCo's own conversion: called for every moving body at every 1 ms tick, where scipy's ``Rotation``
+    cost 75x more (0.16 ms a call, a sixth of a sewing stitch's run time)."""
+    q = np.empty(4)
+    mujoco.mju_mat2Quat(q, np.ascontiguousarray(R, dtype=float).reshape(9))
+    return q
 
 
 class Listener(Protocol):
