@@ -13,6 +13,7 @@ import pytest
 from visuoteach.cli import main
 from visuoteach.control.registration import load_registration
 from visuoteach.demo.recording import read_recording
+from visuoteach.learn.task import TaskModel
 from visuoteach.vision.rigfile import load_rig
 
 
@@ -37,6 +38,32 @@ def test_outputs_exist(demo_run):
     assert set(load_registration(demo_run / "registration.yaml")) == {"A", "B", "C"}
     rec = read_recording(demo_run / "recordings" / "trajectory")
     assert len(rec.times["driver_a"]) > 100 and len(rec.times["mandrel"]) > 100
+    # Task 2: the demonstrations recorded through vision, the model learnt from them, its figures.
+    demos = sorted((demo_run / "recordings" / "demos").glob("demo_*"))
+    assert len(demos) == 3
+    for d in demos:
+        assert set(read_recording(d).times) >= {"driver_a", "driver_b", "mandrel"}
+    assert TaskModel.load(demo_run / "task.json").tools == ("driver_a", "driver_b", "mandrel")
+    assert {"sewing_success.png", "sewing_cycle_time.png"} <= set(doc["figures"])
+    assert sum(f.startswith("primitives/") for f in doc["figures"]) == 5
+
+
+def test_the_stitch_succeeds_and_the_summary_says_so(demo_run):
+    doc = json.loads((demo_run / "summary.json").read_text())
+    sewing = doc["sections"]["sewing"]
+    assert sewing["stitches"] == 1 and len(sewing["per_stitch"]) == 1
+    st = sewing["per_stitch"][0]
+    assert st["success"], st
+    assert st["check"]["success"] and st["check"]["min_clearance_m"] > 0
+    res = doc["results"]
+    assert res["Task 2 stitches succeeded"]["value"] == 100.0
+    assert res["Task 2 stitches succeeded"]["paper"] == 75.0
+    cycle = res["Task 2 cycle time, speed schedule"]["value"]
+    assert cycle == st["cycle_time_s"] and cycle > 0
+    assert res["Task 2 cycle time / demonstrations"]["value"] == cycle / sewing["demo_duration_s"]
+    assert len(sewing["demonstrations"]) == 3 and doc["seeds"]["sewing"] == 0
+    # Strict JSON: no NaN anywhere.
+    json.loads((demo_run / "summary.json").read_text(), parse_constant=lambda c: pytest.fail(f"{c} in summary"))
 
 
 def test_servoing_beats_open_loop_on_the_same_seeds(demo_run):

@@ -63,7 +63,8 @@ def _run(config, out_root: Path) -> None:
 )
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the cell, cameras and person.")
 def demo(quick: bool, out_root: Path, seed: int) -> None:
-    """Calibrate, register, and reproduce a demonstrated trajectory in the simulated cell; write a report."""
+    """The whole pipeline in the simulated sewing cell: calibrate, register, Task 1 (trajectory reproduction),
+    Task 2 (demonstrations, learning, stitches by the robots); write a report."""
     os.environ.setdefault("MUJOCO_GL", "egl")
     from visuoteach.experiments.demo import DemoConfig
 

@@ -9,15 +9,26 @@ Stages, every one through the real code (the simulator's ground truth only measu
 3. **trajectory** (the paper's Task 1): a demonstrated approach reproduced by arm A with and without
    visual servoing, under the home registration and after registering in the task region, and the
    speed sweep; the vision stream of the trials is recorded (``recordings/trajectory``, MCAP);
-4. **report**: ``summary.json`` (schema in :mod:`visuoteach.experiments.report`), ``report.html`` with
-   the figures inline, the PNG figures, and ``replay.rrd`` (Rerun) of the reproduced paths.
+4. **demonstrate** (Task 2): the person sews with the hand-held drivers in front of the same cameras
+   (the demonstration variant of the cell: the rig calibrated in stage 1 is used, as the cameras do not
+   move); each demonstration is tracked by vision and recorded (``recordings/demos/demo_<k>``, MCAP);
+5. **learn**: the task model from those recordings (``task.json``; ``primitives/`` the paper's
+   motion-primitive figure per primitive);
+6. **sew**: the robots reproduce stitches under visual servoing with the speed schedule, each judged by
+   the sewing check (a failure reason per failed stitch), and some at constant demonstration speed for
+   the cycle-time comparison;
+7. **report**: ``summary.json`` (schema in :mod:`visuoteach.experiments.report`), ``report.html`` with
+   the figures inline, the PNG figures, and ``replay.rrd`` (Rerun) of Task 1's reproduced paths and of
+   the first stitch (needle, drivers and mandrel, the simulator's truth).
 
 Everything goes to ``OUT/<timestamp>/``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as _dt
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,6 +37,7 @@ import numpy as np
 
 from visuoteach.control.registration import save_registration
 from visuoteach.demo.recording import Recorder
+from visuoteach.errors import InvalidInputError
 from visuoteach.experiments import figures
 from visuoteach.experiments.replay import Trajectory, write_replay
 from visuoteach.experiments.report import Result, Summary, write_report
@@ -34,16 +46,30 @@ from visuoteach.experiments.session import (
     calibrate_rig,
     open_session,
     register_robots,
+    registration_error,
     rig_error,
+)
+from visuoteach.experiments.sewing import (
+    SewingConfig,
+    SewingResult,
+    learn_demonstrations,
+    plot_results,
+    record_demonstrations,
+    run_stitches,
+    summarise,
 )
 from visuoteach.experiments.trajectory import TrajectoryConfig, TrajectoryResult, run_trajectory_trials
 from visuoteach.geometry import se3
+from visuoteach.learn.plot import plot_task
 from visuoteach.sim import CameraConfig, sewing_cell
 from visuoteach.vision.rigfile import save_rig
 
 __all__ = ["STAGES", "DemoConfig", "DemoResult", "run_demo"]
 
-STAGES = ("calibrate", "register", "trajectory", "report")
+# The replay's world is the camera frame turned so that z is up (the camera looks down).
+_FLIP = se3.make(np.diag([1.0, -1.0, -1.0]))
+
+STAGES = ("calibrate", "register", "trajectory", "demonstrate", "learn", "sew", "report")
 
 
 @dataclass(frozen=True)
@@ -55,15 +81,29 @@ class DemoConfig:
     registration_poses: int = 16
     trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
     camera_noise_std: float = 2.0
+    demonstrations: int = 5
+    stitches: int = 8
+    constant_stitches: int = 1
+
+    def __post_init__(self) -> None:
+        if self.demonstrations < 2 or self.stitches < 1 or self.constant_stitches < 0:
+            raise InvalidInputError(
+                "demo: need >= 2 demonstrations, >= 1 stitch and >= 0 constant-speed stitches, got "
+                f"{self.demonstrations}, {self.stitches}, {self.constant_stitches}"
+            )
 
     @classmethod
     def quick(cls, seed: int = 0) -> DemoConfig:
-        """Fewer, shorter steps: 8 board views, 10 registration poses, 2 trials, two speeds."""
+        """Fewer, shorter steps: 8 board views, 10 registration poses, 2 trials, two speeds, 3
+        demonstrations, 1 stitch (none at constant speed)."""
         return cls(
             seed=seed,
             calibration_views=8,
             registration_poses=10,
             trajectory=TrajectoryConfig(trials=2, speeds=(1.0, 2.0), registration_poses=10, demo_seed=seed),
+            demonstrations=3,
+            stitches=1,
+            constant_stitches=0,
         )
 
 
@@ -74,15 +114,24 @@ class DemoResult:
     run_dir: Path
     summary: Summary
     trajectory: TrajectoryResult
+    sewing: SewingResult
+    sewing_constant: SewingResult | None
 
 
 class _Progress:
-    """Forwards stage starts and step messages to the caller's callbacks, if any."""
+    """Forwards stage starts and step messages to the caller's callbacks, if any, and times the stages
+    (wall clock, s)."""
 
     def __init__(self, on_stage: Callable[[str, int, int], None] | None, on_step: Callable[[str], None] | None):
         self.on_stage, self.on_step = on_stage, on_step
+        self.durations_s: dict[str, float] = {}
+        self._current: tuple[str, float] | None = None
 
     def stage(self, name: str) -> None:
+        now = time.perf_counter()
+        if self._current is not None:
+            self.durations_s[self._current[0]] = now - self._current[1]
+        self._current = (name, now)
         if self.on_stage is not None:
             self.on_stage(name, STAGES.index(name), len(STAGES))
 
@@ -165,8 +214,36 @@ def run_demo(
             recorder.close()
             source.close()
 
+        progress.stage("demonstrate")
+        recs = _demonstrate(run, cfg, rig, progress.step)
+        progress.stage("learn")
+        model, dropped = learn_demonstrations([r.path for r in recs], run / "task.json")
+        primitive_figures = [Path(p).relative_to(run).as_posix() for p in plot_task(model, run / "primitives")]
+        progress.stage("sew")
+        stitch_log: dict[str, list] = {}
+
+        def keep_first(outcome, results, truth) -> None:
+            if not stitch_log:
+                stitch_log["truth"] = truth
+
+        sewing_cfg = SewingConfig(stitches=cfg.stitches, seed=cfg.seed)
+        sew = run_stitches(session, model, sewing_cfg, progress=progress.step, on_stitch=keep_first)
+        const = None
+        if cfg.constant_stitches:
+            progress.step("constant demonstration speed")
+            const = run_stitches(
+                session,
+                model,
+                dataclasses.replace(sewing_cfg, stitches=cfg.constant_stitches, constant_speed=True),
+                progress=progress.step,
+            )
+        reg_error = {a: registration_error(session, a) for a in ("A", "B")}
+
         progress.stage("report")
         summary = _summary(command, cfg, session, rig, regs, traj)
+        _sewing_summary(summary, sew, const, recs, dropped, reg_error)
+        # The report stage's own time is not in it: the summary is written during that stage.
+        summary.sections["stage_durations_s"] = dict(progress.durations_s)
         summary.figures.extend(
             p.name
             for p in (
@@ -175,11 +252,32 @@ def run_demo(
                 figures.plot_paths(traj, run / "trajectory_paths.png"),
             )
         )
-        write_replay(run / "replay.rrd", _replay(traj), points={"reference": traj.T_cam_reference[:, :3, 3]})
+        summary.figures.extend(Path(p).name for p in plot_results(sew, const, run))
+        summary.figures.extend(primitive_figures)
+        T_cam_world = se3.inv(session.camera.T_world_camera("left"))
+        write_replay(
+            run / "replay.rrd",
+            {**_replay(traj), **_stitch_replay(stitch_log.get("truth", []), T_cam_world)},
+            points={"reference": traj.T_cam_reference[:, :3, 3] @ _FLIP[:3, :3].T},
+        )
         write_report(run, summary, title="visuoteach demo: the simulated sewing cell")
-        return DemoResult(run, summary, traj)
+        return DemoResult(run, summary, traj, sew, const)
     finally:
         session.close()
+
+
+def _demonstrate(run: Path, cfg: DemoConfig, rig, say: Callable[[str], None]) -> list:
+    """Stage 4: the person's demonstrations in the demonstration variant of the cell, seen by the same
+    (calibrated) cameras, tracked and recorded."""
+    demo_session = open_session(
+        sewing_cell("demonstration", seed=cfg.seed), CameraConfig(noise_std=cfg.camera_noise_std, seed=cfg.seed)
+    )
+    try:
+        return record_demonstrations(
+            demo_session, rig, run / "recordings" / "demos", cfg.demonstrations, seed=cfg.seed, progress=say
+        )
+    finally:
+        demo_session.close()
 
 
 def _summary(command, cfg: DemoConfig, session, rig, regs, traj: TrajectoryResult) -> Summary:
@@ -239,6 +337,42 @@ def _summary(command, cfg: DemoConfig, session, rig, regs, traj: TrajectoryResul
     )
 
 
+def _sewing_summary(summary: Summary, sew: SewingResult, const, recs, dropped, reg_error) -> None:
+    """Task 2's headline figures (beside the paper's 6 of 8 stitches) and its section (``sewing.json``'s
+    content, :func:`~visuoteach.experiments.sewing.summarise`)."""
+    doc = summarise(sew, const, recs, dropped, reg_error)
+    r = summary.results
+    r["Task 2 stitches succeeded"] = Result(
+        100.0 * doc["success_rate"], "%", paper=75.0, goal=">= 98 % (paper: 6 of 8)"
+    )
+    completed = [s.cycle_time_s for s in sew.stitches if s.failed_primitive is None]
+    if completed:
+        r["Task 2 cycle time, speed schedule"] = Result(float(np.mean(completed)), "s")
+        r["Task 2 cycle time / demonstrations"] = Result(
+            float(np.mean(completed)) / sew.demo_duration_s, "x", goal="<= 0.7"
+        )
+    if const is not None:
+        done = [s.cycle_time_s for s in const.stitches if s.failed_primitive is None]
+        if done:
+            r["Task 2 cycle time, constant speed"] = Result(float(np.mean(done)), "s")
+    r["Task 2 demonstrations' mean duration"] = Result(sew.demo_duration_s, "s")
+    summary.seeds["sewing"] = sew.config.seed
+    summary.sections["sewing"] = _json_safe(doc)
+
+
+def _json_safe(x):
+    """``x`` with non-finite floats as None (strict JSON has no NaN) and tuples as lists."""
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_json_safe(v) for v in x]
+    if isinstance(x, float | np.floating):
+        return float(x) if np.isfinite(x) else None
+    if isinstance(x, np.integer):
+        return int(x)
+    return x
+
+
 def _trial_json(t) -> dict:
     return {
         "servo": t.servo,
@@ -261,6 +395,24 @@ def _replay(traj: TrajectoryResult) -> dict[str, Trajectory]:
     for i, (name, T) in enumerate(traj.executed.items()):
         key = name.replace(", ", "_").replace(" ", "_")
         out[key] = Trajectory(np.arange(len(T)) * dt, T, colours[i % len(colours)])
-    # The replay's world is the camera frame turned so that z is up (the camera looks down).
-    flip = se3.make(np.diag([1.0, -1.0, -1.0]))
-    return {k: Trajectory(v.t, flip @ v.T_world_body, v.color) for k, v in out.items()}
+    return {k: Trajectory(v.t, _FLIP @ v.T_world_body, v.color) for k, v in out.items()}
+
+
+def _stitch_replay(truth: list, T_cam_world, period_s: float = 0.01) -> dict[str, Trajectory]:
+    """The first stitch's ground truth (needle, mandrel, drivers; logged every tick) in the replay's world,
+    thinned to ``period_s``."""
+    if len(truth) < 2:
+        return {}
+    t = np.array([row[0] for row in truth])
+    keep = np.flatnonzero(np.diff(np.floor(t / period_s), prepend=-1.0) > 0)
+    colours = {
+        "needle": (120, 120, 120),
+        "mandrel": (148, 103, 189),
+        "driver_a": (31, 119, 180),
+        "driver_b": (214, 39, 40),
+    }
+    out = {}
+    for k, body in enumerate(("needle", "mandrel", "driver_a", "driver_b"), start=1):
+        T_world_body = np.stack([truth[i][k] for i in keep])
+        out[f"stitch_1/{body}"] = Trajectory(t[keep] - t[0], _FLIP @ T_cam_world @ T_world_body, colours[body])
+    return out
