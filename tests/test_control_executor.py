@@ -308,3 +308,43 @@ def test_reference_faster_than_the_servo_limits_is_slowed_not_lagged():
     assert e_slow < 0.5 * e_raw  # ... and the tool's orientation kept up with it
     with pytest.raises(InvalidInputError, match="speed_fraction"):
         _executor(_cell(), speed_fraction=1.5)
+
+
+def test_jaws_already_in_the_commanded_state_cost_no_dwell():
+    durations = {}
+    for want in ("open", "closed"):  # the fake arm's jaw starts open
+        for wait in (0.3, 1.0):
+            cell = _cell(4)
+            ex = _executor(cell, jaw_wait_s=wait)
+            t, T = _line(1.0)
+            prim = PrimitiveReference("p", (ToolTrack("A", t, T, frame="slot", jaw_start=want),))
+            res = ex.run(TaskReference((prim,)), frames={"slot": cell.true_T_cam_tool("tool_A")})
+            assert res.ok and [(r, j) for _, r, j in res.jaw_events] == [("A", want)]
+            durations[want, wait] = res.outcomes[0].duration_s
+    # Opening an open jaw is commanded (and logged) but nothing moves, so nothing is waited for; closing it
+    # waits jaw_wait_s.
+    assert durations["open", 1.0] == pytest.approx(durations["open", 0.3], abs=1e-9)
+    assert durations["closed", 1.0] - durations["closed", 0.3] == pytest.approx(0.7, abs=0.05)
+
+
+def test_speed_override_costs_the_same_clock_time_at_any_reference_speed():
+    # A 20 mm dash in 0.1 s of a 1 s reference asks for 0.2 m/s, 2.5 times the override's 0.08 m/s (and 5
+    # times at the speed schedule's ratio 2): it is slowed to the limit, with 0.2 s ramps on the clock, and
+    # costs the same clock time however fast the reference runs around it.
+    s = np.linspace(0.0, 1.0, 301)
+    x = 0.02 * np.clip((s - 0.45) / 0.1, 0.0, 1.0)
+    T = se3.from_rotvec(np.zeros((len(s), 3)), np.column_stack([x, 0 * x, 0 * x]))
+    tracking = {}
+    for ratio in (1.0, 2.0):
+        cell = _cell(5)
+        ex = _executor(cell, limits=ServoLimits(max_speed_m_s=0.1))
+        prim = PrimitiveReference(
+            "p", (ToolTrack("A", s, T, frame="slot"),), speed_times_s=np.array([0.0]), speed_ratio=np.array([ratio])
+        )
+        res = ex.run(TaskReference((prim,)), frames={"slot": cell.true_T_cam_tool("tool_A")})
+        assert res.ok
+        tracking[ratio] = len(ex._plan(prim, {"slot": cell.true_T_cam_tool("tool_A")}, {})["A"]["targets"]) * ex.dt
+    # The still parts take 0.9 s and 0.45 s; the dash at least 0.25 s on the clock at either speed, its
+    # ramps the same. (With the slow-down smoothed over reference samples, the twice-as-fast reference
+    # took longer: 2.19 s of tracking against 1.75 s.)
+    assert tracking[1.0] - tracking[2.0] == pytest.approx(0.45, abs=0.08)

@@ -2,8 +2,8 @@
 
 Per primitive, all robots run one loop at the robot rate (``dt_s``) on the shared :class:`Clock`:
 
-1. **jaws** at the start (closes before opens, each followed by ``jaw_wait_s``), so at a handover both
-   jaws are closed before the giver's opens;
+1. **jaws** at the start (closes before opens, each followed by ``jaw_wait_s`` unless every jaw commanded
+   was already in that state), so at a handover both jaws are closed before the giver's opens;
 2. **approach**: servo to each track's first pose (the reference clock waits) until every robot is within
    ``approach_tol_m`` / ``approach_tol_rad`` or ``approach_timeout_s`` passes;
 3. **track**: the reference clock runs, scaled by the primitive's speed schedule; every robot follows its
@@ -35,7 +35,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.ndimage import maximum_filter1d, uniform_filter1d
 
 from visuoteach.control.driver import Clock, JointLimitError, RobotDriver, UnreachableError
 from visuoteach.control.kalman import DualRateKalman
@@ -411,7 +410,7 @@ class Executor:
         """Slow the primitive's reference clock where following it would ask a robot for more than
         ``speed_fraction`` of its servo's speed limits (a speed override, shared by all robots so they stay
         in step): reference time then runs at ``1 / f`` of the clock, ``f`` the largest ratio of reference
-        to allowed speed over the robots, smoothed over ``0.2 s``. The path is unchanged; without it the
+        to allowed speed over the robots, with ramps of ``0.2 s`` on the clock. The path is unchanged; without it the
         servo saturates and the tool lags its reference (a fast roll of a driver lagging by tens of degrees)."""
         moving = [p for p in plan.values() if not p["track"].static and len(p["targets"]) > 1]
         if not moving or self.speed_fraction is None:
@@ -428,9 +427,12 @@ class Executor:
             f[: len(ratio)] = np.maximum(f[: len(ratio)], ratio)
         if f.max() <= 1.0:
             return
-        w = max(1, round(0.2 / self.dt))
-        f = maximum_filter1d(f, 2 * w + 1, mode="nearest")  # slow down ahead of the fast part, and after it
-        f = np.maximum(uniform_filter1d(f, w, mode="nearest"), 1.0)
+        # The playback speed (reference seconds per clock second) is at most 1 / f, and changes by at most
+        # 1 per 0.2 s of the clock (full speed to a stop in 0.2 s): it slows down ahead of the fast part and
+        # picks up after it, the ramps timed on the clock, where the servo's acceleration limits act.
+        # (A filter over reference samples would slow a reference the speed schedule plays fast for longer
+        # on the clock than the same reference at demonstration speed.)
+        f = _ramped(1.0 / np.maximum(f, 1.0), self.dt, 1.0 / 0.2)
         ref_t = np.arange(n) * self.dt
         exec_t = np.concatenate([[0.0], np.cumsum(f[1:] * self.dt)])
         new_exec = np.arange(0.0, exec_t[-1] + 0.5 * self.dt, self.dt)
@@ -480,10 +482,14 @@ class Executor:
             todo = [rb for rb, j in cmds if j == want]
             if not todo:
                 continue
+            # A jaw the driver reports already in the commanded state does not move: no dwell for it
+            # (the first primitive sets every tool's state, most of them as they already are).
+            moving = [rb for rb in todo if self.robots[rb].driver.state().jaw_closed != (want == "closed")]
             for rb in todo:
                 self.robots[rb].driver.set_jaw(want == "closed")
                 self._jaw_events.append((self.clock.now(), rb, want))
-            self._phase("dwell", plan, state, self.jaw_wait_s)
+            if moving:
+                self._phase("dwell", plan, state, self.jaw_wait_s)
 
     def _phase(self, phase: str, plan, state, timeout_s: float | None) -> bool:
         """Tick until the phase's goal is met (True) or its timeout passes (False).
@@ -672,6 +678,19 @@ class Executor:
             n_frames={n: self.robots[n].n_frames for n in plan},
             settled=bool(state["settled"]),
         )
+
+
+def _ramped(speed: NDArray[np.float64], dt: float, rate: float) -> NDArray[np.float64]:
+    """The largest playback speeds under ``speed`` (per reference sample ``dt`` apart, in (0, 1]) that change
+    by at most ``rate`` per second of the clock (a sample at speed ``u`` lasts ``dt / u`` on it): a forward
+    and a backward pass. Returns the slow-down factors ``1 / speed`` (>= 1)."""
+    u = np.asarray(speed, dtype=float).tolist()
+    step = rate * dt
+    for i in range(1, len(u)):  # pick up no faster than the rate after a slow part
+        u[i] = min(u[i], u[i - 1] + step / u[i - 1])
+    for i in range(len(u) - 2, -1, -1):  # slow down ahead of one
+        u[i] = min(u[i], u[i + 1] + step / u[i + 1])
+    return 1.0 / np.array(u)
 
 
 def reproduce(

@@ -36,6 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
+from visuoteach.control.pbvs import ServoLimits
 from visuoteach.demo.events import ToolEvent
 from visuoteach.demo.recording import Recorder
 from visuoteach.errors import InvalidInputError
@@ -43,17 +44,21 @@ from visuoteach.experiments.session import Session, VisionSource
 from visuoteach.geometry import se3
 from visuoteach.learn.task import TaskModel, fit_task
 from visuoteach.sim import SewingTolerances, StitchResult, check_stitch, demonstrate
+from visuoteach.sim.cell import JAW_OPEN_RAD, JAW_SPEED_RAD_S
 from visuoteach.sim.layout import T_WORLD_MANDREL
 from visuoteach.vision.camera import StereoRig
 from visuoteach.vision.needle import NeedleNotFoundError, detect_needle_grasp
 
 __all__ = [
     "EXECUTOR_REASONS",
+    "SEWING_JAW_WAIT_S",
+    "SEWING_SERVO_LIMITS",
     "DemoRecord",
     "ExperimentConfig",
     "SewingConfig",
     "SewingResult",
     "StitchOutcome",
+    "executor_settings",
     "flange_roll_range",
     "learn_demonstrations",
     "nominal_grasp",
@@ -283,6 +288,33 @@ def learn_demonstrations(
 
 # -- reproduction ---------------------------------------------------------------------------------------
 
+#: The servo limits of the sewing arms A and B (KUKA LBR iiwa 14 R820; data-sheet joint speeds 85, 85, 100,
+#: 75, 130, 135, 135 deg/s, which the simulated joint servo enforces). The drivers' half-turn rolls about
+#: their shafts (each driver turns about 190 degrees in primitives 1, 3 and 5; the person rolls at up to
+#: 3.7 rad/s) are joint 7's, 135 deg/s = 2.36 rad/s: 2.2 rad/s leaves a margin for rolls that are not about
+#: joint 7's axis alone (joints 5 and 6: 130 and 135 deg/s). 0.2 m/s keeps the tool under the executor's
+#: 0.25 m/s safety stop (ISO 10218-1's reduced speed); the arm itself would move the tool faster. The
+#: executor's generic 0.1 m/s and 1 rad/s made its speed override stretch every roll to 1 rad/s.
+SEWING_SERVO_LIMITS = ServoLimits(max_speed_m_s=0.2, max_angular_speed_rad_s=2.2)
+
+#: The executor's wait after a jaw command: the simulated drivers' jaws take ``JAW_OPEN_RAD /
+#: JAW_SPEED_RAD_S`` = 0.1 s to open or close (the executor's generic default is 0.2 s).
+SEWING_JAW_WAIT_S = JAW_OPEN_RAD / JAW_SPEED_RAD_S
+
+
+def executor_settings(config: SewingConfig, camera_rate_hz: float) -> dict:
+    """The :class:`~visuoteach.control.executor.Executor` keyword arguments of the reproduction:
+    ``config.executor_kwargs`` over the sewing defaults (:data:`SEWING_SERVO_LIMITS`,
+    :data:`SEWING_JAW_WAIT_S`, the vision watchdog counting this camera's periods)."""
+    from visuoteach.control.executor import SafetyConfig
+
+    kw = dict(config.executor_kwargs)
+    kw.setdefault("safety", SafetyConfig(camera_period_s=1.0 / camera_rate_hz))
+    kw.setdefault("limits", SEWING_SERVO_LIMITS)
+    kw.setdefault("jaw_wait_s", SEWING_JAW_WAIT_S)
+    return kw
+
+
 #: The executor's abort reasons as stitch failure reasons (the sewing check's names where it has one).
 EXECUTOR_REASONS = {
     "joint_limit": "joint limit",
@@ -321,7 +353,8 @@ class SewingConfig:
     fault_at_s : float
     fault_q7_margin_rad : float
     executor_kwargs : dict
-        Passed to :class:`~visuoteach.control.executor.Executor`.
+        Passed to :class:`~visuoteach.control.executor.Executor`, over the sewing defaults
+        (:func:`executor_settings`).
     """
 
     stitches: int = 8
@@ -506,15 +539,13 @@ def run_stitches(
         For recording the executed trajectories (``visuoteach reproduce``).
     """
     from visuoteach.control.driver import JointLimitError, UnreachableError
-    from visuoteach.control.executor import Executor, SafetyConfig
+    from visuoteach.control.executor import Executor
     from visuoteach.control.reference import TaskReference
     from visuoteach.control.taskref import task_reference
     from visuoteach.sim.robot import present_slot_pair
 
     cfg = config or SewingConfig()
-    ex_kwargs = dict(cfg.executor_kwargs)
-    # The vision watchdog counts camera periods: this camera's.
-    ex_kwargs.setdefault("safety", SafetyConfig(camera_period_s=1.0 / session.camera.config.rate_hz))
+    ex_kwargs = executor_settings(cfg, session.camera.config.rate_hz)
     if session.rig is None:
         raise InvalidInputError("sewing: the session's rig is not calibrated")
     missing = [a for a in ("A", "B") if a not in session.registrations]
