@@ -160,6 +160,26 @@ def test_spread_is_large_approaching_and_small_piercing(demo):
     assert spread_approach > 30 * spread_insert
 
 
+def test_free_moves_vary_by_centimetres_as_the_speed_schedule_needs(demo):
+    # The speed schedule's spread (the largest standard deviation of the position across demonstrations)
+    # exceeds its fast threshold mid-approach, as a person's hand path varies between repetitions, and
+    # stays far below its slow threshold while piercing.
+    from visuoteach.learn.schedule import DEFAULT_THRESHOLDS
+
+    phase = np.linspace(0.05, 0.95, 40)
+
+    def spread(bounds):
+        tips = np.stack(
+            [_stitch_frame_tip(demo, i, bounds[i, 0] + phase * (bounds[i, 1] - bounds[i, 0])) for i in range(N_CYCLES)]
+        )
+        return np.array([np.sqrt(np.linalg.eigvalsh(np.cov(tips[:, k].T))[-1]) for k in range(len(phase))])
+
+    approach, insert = spread(demo.step_bounds[:, :2]), spread(demo.insert_bounds)
+    assert approach.max() > DEFAULT_THRESHOLDS.fast_translation_m
+    assert approach[-3:].max() < 1e-3  # settled before the needle arrives
+    assert insert.max() < 0.1 * DEFAULT_THRESHOLDS.slow_translation_m
+
+
 def test_tremor_is_physiological(demo):
     # B rests, untouched, through step (a) of the first cycle: what moves it is tremor.
     t0, t1 = demo.step_bounds[0, 0], demo.step_bounds[0, 1]

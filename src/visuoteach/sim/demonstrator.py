@@ -36,7 +36,9 @@ The person
   (``endpoint_m``, ``endpoint_rad``), with a smooth deviation (``via_m``, ``via_rad``) that is zero with
   zero velocity at both ends and peaks early in moves that arrive at the mandrel, late in moves that leave
   it, mid-move otherwise: large variability while approaching that settles before the needle arrives.
-  Near the mandrel the deviation bows away from its surface, never into it (reaching paths arc over).
+  Like a person's hand path between repetitions, it is centimetres (``via_m`` 25 mm at its peak) in how
+  far out from the mandrel's axis the move arcs (never nearer it: reaching paths arc over) and where along
+  the axis, a fifth of that around the mandrel's surface.
 - Piercing (insert and pull-through) follows the needle's circle with a per-cycle error of the needle's
   placement (``precise_m``, ``precise_rad``) and a tiny mid-move deviation: small variability in contact.
 - Physiological tremor: band-limited (8-12 Hz) noise, ``tremor_m`` RMS per axis, on the hand holding the
@@ -102,7 +104,7 @@ class DemonstratorConfig:
 
     rate_hz: float = 1000.0
     tilt_rad: float = DEFAULT_TILT_RAD
-    via_m: float = 0.006
+    via_m: float = 0.025
     via_rad: float = float(np.radians(6.0))
     endpoint_m: float = 0.004
     endpoint_rad: float = float(np.radians(4.0))
@@ -324,6 +326,34 @@ def _perturb(T: NDArray[np.float64], dv: NDArray[np.float64], dw: NDArray[np.flo
     return out
 
 
+@dataclass(frozen=True)
+class _Off:
+    """A free move's deviation taken in the mandrel's cylindrical coordinates about its axis (its ``z``):
+    ``local`` = (outward from the axis, around it, along it) in metres at each pose's own angle about the
+    axis, ``dw`` a world rotation vector about the pose's origin. Outward and along the axis a pose (the
+    jaws, and the shaft crossing over the mandrel's top) comes no nearer the surface than on the nominal
+    path; around it (a translation along the surface's tangent) it is kept a fifth as large. A person's
+    hand varies by centimetres between repetitions of a free move (how high it arcs over the mandrel,
+    where along it), by millimetres around the surface it works on."""
+
+    local: NDArray[np.float64]
+    dw: NDArray[np.float64]
+
+
+def _perturb_off(
+    T: NDArray[np.float64], b: NDArray[np.float64], dev: _Off, M: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """Poses ``T`` (n, 4, 4) deviated by ``b`` (n,) times ``dev`` about the mandrel at ``M`` ((4, 4) or (n, 4, 4))."""
+    M = np.broadcast_to(M, T.shape)
+    p = np.einsum("nji,nj->ni", M[:, :3, :3], T[:, :3, 3] - M[:, :3, 3])  # positions in the mandrel frame
+    rho = np.maximum(np.hypot(p[:, 0], p[:, 1]), 1e-6)
+    r_hat = np.column_stack([p[:, 0] / rho, p[:, 1] / rho, np.zeros(len(p))])
+    t_hat = np.column_stack([-r_hat[:, 1], r_hat[:, 0], np.zeros(len(p))])
+    d_m = dev.local[0] * r_hat + dev.local[1] * t_hat + dev.local[2] * np.array([0.0, 0.0, 1.0])
+    dv = np.einsum("nij,nj->ni", M[:, :3, :3], d_m)  # to the world
+    return _perturb(T, b[:, None] * dv, b[:, None] * dev.dw)
+
+
 class _Person:
     """Draws the person's random choices; one generator, used in a fixed order."""
 
@@ -336,11 +366,11 @@ class _Person:
     def vec(self, sigma_m: float, sigma_rad: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         return sigma_m * self.rng.standard_normal(3), sigma_rad * self.rng.standard_normal(3)
 
-    def vec_above(self, sigma_m: float, sigma_rad: float, normal: NDArray[np.float64]):
-        """A deviation whose component along ``normal`` (the mandrel surface's) points away from it."""
-        dv, dw = self.vec(sigma_m, sigma_rad)
-        dn = dv @ normal
-        return dv + (abs(dn) - dn) * normal, dw
+    def vec_off(self, sigma_m: float, sigma_rad: float) -> _Off:
+        """A deviation off the mandrel (:class:`_Off`): ``sigma_m`` away from its axis (outward only) and
+        along it, a fifth of that around it."""
+        g = self.rng.standard_normal(3)
+        return _Off(sigma_m * np.array([abs(g[0]), 0.2 * g[1], g[2]]), sigma_rad * self.rng.standard_normal(3))
 
     def noisy(self, T: NDArray[np.float64], sigma_m: float, sigma_rad: float) -> NDArray[np.float64]:
         dv, dw = self.vec(sigma_m, sigma_rad)
@@ -366,16 +396,19 @@ class _Track:
     def hold(self, t0: float, t1: float, T: NDArray[np.float64]) -> None:
         self.T[self.idx(t0, t1)] = T
 
-    def move(self, t0, t1, T0, T1, dev=None, shape: str = "mid", turns: int = 0) -> None:
-        self.T[self.idx(t0, t1)] = self.move_path(t0, t1, T0, T1, dev, shape, turns)
+    def move(self, t0, t1, T0, T1, dev=None, shape: str = "mid", turns: int = 0, M=None) -> None:
+        self.T[self.idx(t0, t1)] = self.move_path(t0, t1, T0, T1, dev, shape, turns, M)
 
-    def move_path(self, t0, t1, T0, T1, dev=None, shape: str = "mid", turns: int = 0) -> NDArray[np.float64]:
-        """The poses of :meth:`move` at its samples (``turns``: :func:`_interpolate`), not stored."""
+    def move_path(self, t0, t1, T0, T1, dev=None, shape: str = "mid", turns: int = 0, M=None) -> NDArray[np.float64]:
+        """The poses of :meth:`move` at its samples (``turns``: :func:`_interpolate`), not stored; ``M`` the
+        mandrel pose, for a deviation :class:`_Off` it."""
         i = self.idx(t0, t1)
         tau = (self.times[i] - t0) / (t1 - t0)
         T = _interpolate(T0, T1, _minjerk(tau), turns)
         if dev is None:
             return T
+        if isinstance(dev, _Off):
+            return _perturb_off(T, _bump(tau, shape), dev, M)
         b = _bump(tau, shape)[:, None]
         return _perturb(T, b * dev[0], b * dev[1])
 
@@ -400,6 +433,8 @@ class _Track:
         X = _interpolate(X0, X1, s, turns)
         X = se3.from_rotvec(np.outer(s * turn_rad, [0.0, 0.0, 1.0])) @ X
         T = M_track[i] @ X
+        if isinstance(dev, _Off):
+            return _perturb_off(T, _bump(tau, shape), dev, M_track[i])
         b = _bump(tau, shape)[:, None]
         return _perturb(T, b * dev[0], b * dev[1])
 
@@ -608,6 +643,10 @@ def demonstrate(
             roll_done[tool] = (total, j)
         return total
 
+    # Moves at the mandrel's surface (A backing off from the needle it let go of; a final slide onto the
+    # needle) deviate as little as the end poses vary: 1.2 mm, 1.2 deg backing off, half that sliding on.
+    near = (0.3 * cfg.endpoint_m, 0.3 * cfg.endpoint_rad)
+    slide = (0.15 * cfg.endpoint_m, 0.15 * cfg.endpoint_rad)
     T_A = np.zeros((n, 4, 4))
     T_B = np.zeros((n, 4, 4))
     T_N = np.zeros((n, 4, 4))
@@ -622,10 +661,9 @@ def demonstrate(
         N_ins = arc @ geo.T_stitch_needle(geo.phi_start)
         N_rel = arc @ geo.T_stitch_needle(geo.phi_release)
         N_pulled = arc @ geo.T_stitch_needle(geo.phi_pulled)
-        up = R_ws[i][:, 2]  # the mandrel surface's normal at this stitch (world)
         mandrel.hold(a, g, M[i])
         # (a) A approaches.
-        needle_nom.move(a, b, N_start, N_ins, person.vec_above(cfg.via_m, cfg.via_rad, up), "early")
+        needle_nom.move(a, b, N_start, N_ins, person.vec_off(cfg.via_m, cfg.via_rad), "early", M=M[i])
         # (b) A inserts; B approaches a pre-grasp pose, then slides on near the tip.
         t_ins = b + du["insert"]
         insert_bounds[i] = b, t_ins
@@ -635,10 +673,10 @@ def demonstrate(
         B_grasp = _perturb(B_grasp, B_grasp[:3, :3] @ (cfg.grasp_error_m * rng.standard_normal(3)), np.zeros(3))
         B_pre = in_stitch(i, [0.0, 0.0, cfg.pregrasp_up_m]) @ B_grasp @ se3.make(None, [0, 0, -cfg.pregrasp_back_m])
         free[DRIVER_B].hold(a, b, B_rest)
-        free[DRIVER_B].move(b, t_ins, B_rest, B_pre, person.vec_above(cfg.via_m, cfg.via_rad, up), "early")
+        free[DRIVER_B].move(b, t_ins, B_rest, B_pre, person.vec_off(cfg.via_m, cfg.via_rad), "early", M=M[i])
         t_bf = t_ins + du["b_pause"]
         free[DRIVER_B].hold(t_ins, t_bf, B_pre)
-        free[DRIVER_B].move(t_bf, c, B_pre, B_grasp, person.vec(0.1 * cfg.via_m, 0.1 * cfg.via_rad))
+        free[DRIVER_B].move(t_bf, c, B_pre, B_grasp, person.vec(*slide))
         free[DRIVER_B].hold(c, d_, B_grasp)  # (the sample closing on the grasp may fall just after c)
         # (d) B pulls the needle through; A backs off along its shaft and up.
         t_pull = d_ + du["pull"]
@@ -649,7 +687,7 @@ def demonstrate(
             W_stitch[i] @ se3.make(None, cfg.handover_offset_m) @ N_phi0, cfg.endpoint_m, cfg.endpoint_rad
         )
         t_carry = e + du["carry"]
-        needle_nom.move(e, t_carry, N_pulled, N_hand, person.vec_above(cfg.via_m, cfg.via_rad, up), "late")
+        needle_nom.move(e, t_carry, N_pulled, N_hand, person.vec_off(cfg.via_m, cfg.via_rad), "late", M=M[i])
         needle_nom.hold(t_carry, g, N_hand)
         G_a_next = person.grasp(needle)
         A_grasp = N_hand @ se3.inv(G_a_next)
@@ -663,7 +701,7 @@ def demonstrate(
         mandrel.move(g, t_ret, M[i], M[nxt])
         mandrel.hold(t_ret, end if i < n_cycles - 1 else np.inf, M[nxt])
         turn = float(np.angle(np.exp(1j * (pair_angle[nxt] - pair_angle[i]))))
-        dev_carry = person.vec_above(cfg.via_m, cfg.via_rad, up)
+        dev_carry = person.vec_off(cfg.via_m, cfg.via_rad)
         carry = (g, t_ret, mandrel.T, M[i], M[nxt], N_hand, N_start_next, turn, dev_carry)
         needle_nom.around(*carry)  # the short way round; A may unwind instead (below, once A's roll is known)
         needle_nom.hold(t_ret, end if i < n_cycles - 1 else np.inf, N_start_next)
@@ -699,16 +737,16 @@ def demonstrate(
         A_rel = T_N[jd - 1] @ se3.inv(G_a_cur)
         A_back = in_stitch(i, [0.0, 0.0, 0.010]) @ A_rel @ se3.make(None, [0, 0, -cfg.pregrasp_back_m])
         t_wd = d_ + du["withdraw"]
-        free[DRIVER_A].move(d_, t_wd, A_rel, A_back, person.vec(0.2 * cfg.via_m, 0.2 * cfg.via_rad))
+        free[DRIVER_A].move(d_, t_wd, A_rel, A_back, person.vec(*near))
         # A's way back to the re-grasp unwinds the roll the insert gave it.
-        dev = person.vec_above(cfg.via_m, cfg.via_rad, up)
+        dev = person.vec_off(cfg.via_m, cfg.via_rad)
         back = free[DRIVER_A].T[free[DRIVER_A].idx(d_, t_wd)]
         rolled = rolled_until(DRIVER_A, T_A, jd) + roll_rad(np.concatenate([T_A[jd - 1 : jd], back]))
-        paths = {k: free[DRIVER_A].move_path(t_wd, t_carry, A_back, A_pre, dev, "early", k) for k in (-1, 0, 1)}
+        paths = {k: free[DRIVER_A].move_path(t_wd, t_carry, A_back, A_pre, dev, "early", k, M[i]) for k in (-1, 0, 1)}
         free[DRIVER_A].T[free[DRIVER_A].idx(t_wd, t_carry)] = paths[_unwinding(rolled, paths)]
         t_af = t_carry + 0.15 * du["a_final"]
         free[DRIVER_A].hold(t_carry, t_af, A_pre)
-        free[DRIVER_A].move(t_af, f, A_pre, A_grasp, person.vec(0.1 * cfg.via_m, 0.1 * cfg.via_rad))
+        free[DRIVER_A].move(t_af, f, A_pre, A_grasp, person.vec(*slide))
         free[DRIVER_A].hold(f, g, A_grasp)
         idx = needle_nom.idx(times[jd], f)
         T_N[idx] = actual_needle(idx)
@@ -730,7 +768,7 @@ def demonstrate(
         B_open = T_N[jg - 1] @ se3.inv(G_b[i])
         t_br = g + 0.8 * du["ret"]
         jb = min(int(np.searchsorted(times, t_br)), n - 1)
-        dev = person.vec_above(cfg.via_m, cfg.via_rad, up)
+        dev = person.vec_off(cfg.via_m, cfg.via_rad)
         # B's retreat unwinds the roll the pull-through gave it (the short way round would turn it on by
         # nearly a whole turn per stitch); so does A's carry to the next start, should it need to.
         retreat = (g, t_br, mandrel.T, M[i], mandrel.T[jb], B_open, B_rest_next, turn, dev, "late")
