@@ -11,7 +11,10 @@ from visuoteach.demo.recording import read_recording
 from visuoteach.experiments.session import VisionSource, open_session, register_robots
 from visuoteach.experiments.sewing import (
     EXECUTOR_REASONS,
+    SEWING_JAW_WAIT_S,
+    SEWING_SERVO_LIMITS,
     SewingConfig,
+    executor_settings,
     flange_roll_range,
     learn_demonstrations,
     plot_results,
@@ -70,6 +73,25 @@ def test_demonstrations_are_tracked_recorded_and_learnt(learnt):
         assert r.grasp_error_m < 1e-3
     assert len(model.primitives) == 5
     assert TaskModel.load(out / "task.json").tools == model.tools
+
+
+def test_sewing_servo_limits_are_what_the_arms_can_do():
+    from visuoteach.control.pbvs import ServoLimits
+    from visuoteach.sim.cell import JAW_OPEN_RAD, JAW_SPEED_RAD_S
+    from visuoteach.sim.kinematics import dh_table
+
+    kinds = {arm.name: arm.kind for arm in sewing_cell("robots").arms}
+    assert kinds["A"] == kinds["B"] == "iiwa14"
+    w7 = dh_table("iiwa14").vmax[6]  # joint 7 turns the driver about its shaft: 135 deg/s
+    kw = executor_settings(SewingConfig(), 30.0)
+    lim = kw["limits"]
+    assert lim is SEWING_SERVO_LIMITS and ServoLimits().max_angular_speed_rad_s < lim.max_angular_speed_rad_s < w7
+    assert lim.max_speed_m_s < kw["safety"].max_tool_speed_m_s  # the servo never trips the speed stop
+    assert kw["safety"].camera_period_s == pytest.approx(1 / 30)
+    assert kw["jaw_wait_s"] == SEWING_JAW_WAIT_S == pytest.approx(JAW_OPEN_RAD / JAW_SPEED_RAD_S)
+    # The configuration's executor settings win.
+    mine = ServoLimits(max_speed_m_s=0.05)
+    assert executor_settings(SewingConfig(executor_kwargs={"limits": mine}), 30.0)["limits"] is mine
 
 
 def test_start_posture_flips_the_wrist_only_when_it_gives_joint_7_room(robots):
