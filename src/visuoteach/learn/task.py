@@ -275,21 +275,18 @@ def _aligned_mean(s_ref, feats, phases, tool) -> NDArray[np.float64]:
 
 
 def _pin_ends(mean: NDArray[np.float64], target: NDArray[np.float64], s: NDArray[np.float64], width: float):
-    """Move the GMR mean's ends onto the demonstrations' aligned mean, the offset faded out over ``width``
-    of phase (a raised cosine, 1 at the ends): where a primitive ends the jaws act (a grasp closes on the
-    needle, a handover), and the demonstrations agree there to a fraction of a millimetre; GMR, a smooth
-    regression on phase, rounds off the last sharp millimetres of an approach (1.6 mm at A's re-grasp on
-    the sewing task, whatever K). Only the ends of the aligned mean are taken (the demonstrations' mean
-    first and last poses): inside a primitive it may step where DTW maps many samples of a demonstration
-    to one of the reference (a hand that varies by centimetres in free motion: 18 mm in one sample at the
-    start of the sewing task's first primitive), which blending into it would put into the reference."""
+    """Blend the GMR mean into the demonstrations' aligned mean over ``width`` of phase at each end (a
+    raised cosine, 1 at the ends): where a primitive ends the jaws act (a grasp closes on the needle, a
+    handover), and the demonstrations agree there to a fraction of a millimetre; GMR, a smooth regression
+    on phase, rounds off the last sharp millimetres of an approach (1.6 mm at A's re-grasp on the sewing
+    task, whatever K)."""
     if width <= 0:
         return mean
-    out = mean.copy()
-    for end, d in ((0, s), (-1, 1.0 - s)):
+    w = np.zeros_like(s)
+    for d in (s, 1.0 - s):
         x = np.clip(1.0 - d / width, 0.0, 1.0)
-        out += (0.5 - 0.5 * np.cos(np.pi * x))[:, None] * (target[end] - mean[end])
-    return out
+        w = np.maximum(w, 0.5 - 0.5 * np.cos(np.pi * x))
+    return mean + w[:, None] * (target - mean)
 
 
 def _follow_mean(fit, mean, cov, X, groups, s_ref, feats, phases, tool, k_values, tol_m, tol_rad, fit_kwargs):
