@@ -156,11 +156,13 @@ def test_the_servo_channels_agree_with_each_other_and_the_truth(servo_run):
             if math.isnan(e):
                 assert math.isnan(rec.outcome.final_error_m[r])  # a robot holding still
                 continue
-            i = np.flatnonzero(rl.reference.t <= rec.outcome.t_end)[-1]
-            j = int(np.argmin(np.abs(tt - rl.reference.t[i])))
-            want = se3.translation_distance(rl.reference.T[i], T_cam_world @ log.truth[tool].T[j])
-            # (to a tick: at a primitive boundary two ticks share a time and either may be taken)
-            assert e == pytest.approx(float(want), abs=2e-5)
+            # (to a tick: at a primitive boundary two ticks share a time and either may be taken; with no
+            # jaw dwell between the primitives the robot is moving there)
+            wants = []
+            for i in np.flatnonzero(rl.reference.t <= rec.outcome.t_end)[-2:]:
+                j = int(np.argmin(np.abs(tt - rl.reference.t[i])))
+                wants.append(float(se3.translation_distance(rl.reference.T[i], T_cam_world @ log.truth[tool].T[j])))
+            assert min(abs(e - w) for w in wants) < 2e-5, (e, wants)
             # The servo believed itself within a few mm of the reference; the truth is within a few mm too
             # (calibration, registration and tracking errors): a gross mismatch would be a frame mix-up.
             assert e < 0.01
@@ -170,8 +172,8 @@ def test_the_servo_channels_agree_with_each_other_and_the_truth(servo_run):
         np.testing.assert_allclose(believed, se3.translation_distance(rl.estimate.T, rl.reference.T))
         for rec in log.primitives:
             if not math.isnan(rec.true_final_error_m[r]):
-                i = np.flatnonzero(t <= rec.outcome.t_end)[-1]
-                assert true[i] == pytest.approx(rec.true_final_error_m[r], abs=2e-5)  # to a tick, as above
+                last = true[np.flatnonzero(t <= rec.outcome.t_end)[-2:]]
+                assert np.min(np.abs(last - rec.true_final_error_m[r])) < 2e-5  # to a tick, as above
     for b in TRUTH_BODIES:
         assert len(log.truth[b]) >= len(log.robots["A"].measured) - 5
     # The first primitive's jaw commands, at its start: A closed on the needle, B open.
