@@ -7,6 +7,10 @@ sigma 4-6 grey levels (webcam-like); the moving sequence adds motion blur over a
 period. Errors are of the prism (marker body) frame, where the markers are; at the needle driver's jaws,
 60 mm further, a rotation error adds 1 mm per degree.
 
+``--only needle-sim`` (not in the default run: a few minutes of simulation) measures the needle grasp on
+the simulated cell's renders against the simulator's truth, where the needle is at the start of a cycle
+and where the driver shows it to the cameras (``--needle-grasps``, 20 by default).
+
 Goals (issue 4): accuracy over >= 1000 random poses, median translation <= 0.2 mm, median rotation
 <= 0.5 deg, rotation errors > 10 deg in <= 0.2 % of frames; continuity: a pose in >= 98 % of frames of a
 sequence where the plain detector finds the tool in <= 80 %, none more than 1 mm off; throughput:
@@ -249,13 +253,114 @@ def needle(n: int, seed: int = 2) -> None:
     print(f"  detect_needle_grasp: median {1e3 * np.median(times):.0f} ms")
 
 
+def _grasp_errors(T_est, T_true, spec: NeedleSpec) -> tuple[float, float, float, float]:
+    """Tip error (mm), the needle plane's tilt about the jaws' axis (tool y) and yaw about tool x (deg),
+    slip along the arc (rad), of a measured grasp ``T_tool_needle`` against the true one."""
+    tip = 1e3 * float(np.linalg.norm(se3.transform_points(T_est, spec.tip) - se3.transform_points(T_true, spec.tip)))
+    ne, nt = T_est[:3, 2], T_true[:3, 2]
+    tilt = np.degrees(np.arctan2(ne[0], ne[2]) - np.arctan2(nt[0], nt[2]))
+    yaw = np.degrees(np.arctan2(ne[1], ne[2]) - np.arctan2(nt[1], nt[2]))
+    slip = Rotation.from_matrix(T_true[:3, :3].T @ T_est[:3, :3]).as_rotvec()[2]
+    return tip, float(abs(tilt)), float(abs(yaw)), float(abs(slip))
+
+
+def _grasp_line(name: str, errs: list, found: int, n: int) -> None:
+    e = np.array(errs).reshape(-1, 4)
+    med, p90 = np.median(e, axis=0), np.percentile(e, 90, axis=0)
+    print(
+        f"  {name:44s} vision {found:2d}/{n}: tip {med[0]:.3f} mm (p90 {p90[0]:.3f}), tilt {med[1]:.2f} deg"
+        f" (p90 {p90[1]:.2f}), yaw {med[2]:.2f} deg, slip {med[3]:.4f} rad (p90 {p90[3]:.4f})"
+    )
+
+
+def needle_sim(n: int, seed: int = 0) -> None:
+    """Needle grasp on the simulated cell's renders, against the simulator's truth: ``n`` random grasps
+    drawn as Task 2 draws them (slip N(0, 0.03 rad) along the arc, tilt N(0, 1.5 deg) about the jaws),
+    measured by the pipeline (calibrated rig, tracked driver, ``experiments.sewing``'s detection) where
+    the needle is at the start of a cycle (across the mandrel: before) and where the driver shows it to
+    the cameras (:func:`~visuoteach.experiments.sewing.needle_view_pose`: after). The grasp used is the
+    nominal one when vision does not find the needle; its errors are what the figures count. Robots
+    cell: arm A, registered, moves there and back (``_show_needle_by_robot``); demonstration cell: the
+    person holds it there (``_show_needle_by_hand``)."""
+    import tempfile
+
+    from visuoteach.experiments import sewing as sw
+    from visuoteach.experiments.session import VisionSource, calibrate_rig, open_session, register_robots
+    from visuoteach.sim import CameraConfig, demonstrate, sewing_cell
+    from visuoteach.sim.layout import T_WORLD_MANDREL
+
+    rng = np.random.default_rng(seed)
+    draws = [(rng.normal(0, 0.03), rng.normal(0, np.radians(1.5))) for _ in range(n)]
+    tmp = tempfile.mkdtemp(prefix="needle_sim_")
+    print(f"needle grasp on the simulated cell: {n} random grasps (seed {seed}), errors median (p90)")
+    t_start = time.perf_counter()
+    # Robots cell.
+    s = open_session(sewing_cell("robots", seed=0), CameraConfig(rate_hz=30.0))
+    try:
+        calibrate_rig(s, f"{tmp}/cal_robots", n_views=12)
+        src = VisionSource(s.camera, s.rig, [s.tools[t] for t in sw.DEMO_TOOLS])
+        register_robots(s, src, ["A", "B"], n_poses=16)
+        src.close()
+        tap = sw._Tap(s.camera)
+        source = VisionSource(tap, s.rig, [s.tools[t] for t in sw.DEMO_TOOLS])
+        spec, q_start = s.cell.needle, s.cell.arms["A"].q_home.copy()
+        nominal, before, after, found_b, found_a = [], [], [], 0, 0
+        for slip, tilt in draws:
+            T_true = se3.from_rotvec([0.0, tilt, 0.0]) @ spec.T_tool_needle(spec.grasp_angle_rad + slip)
+            s.cell.set_jaw("driver_a", True)
+            s.cell.attach_needle("driver_a", T_true)
+            shown = sw._fresh_poses(s, tap, source, "driver_a")
+            g, why, _ = sw._detect_grasp(s.rig, shown, "driver_a", spec)
+            found_b += why == "vision"
+            before.append(_grasp_errors(g, T_true, spec))
+            nominal.append(_grasp_errors(spec.T_tool_needle(), T_true, spec))
+            g, why = sw._show_needle_by_robot(s, tap, source, q_start, spec)
+            found_a += why == "vision"
+            after.append(_grasp_errors(g, T_true, spec))
+        source.close()
+    finally:
+        s.close()
+    print("  robots cell (arm A):")
+    _grasp_line("nominal grasp", nominal, 0, n)
+    _grasp_line("at the stitch's start (before)", before, found_b, n)
+    _grasp_line("at the viewing pose (after)", after, found_a, n)
+    # Demonstration cell.
+    s = open_session(sewing_cell("demonstration", seed=0), CameraConfig(rate_hz=30.0))
+    try:
+        rig = calibrate_rig(s, f"{tmp}/cal_demo", n_views=12)
+        source = VisionSource(s.camera, rig, [s.tools[t] for t in sw.DEMO_TOOLS])
+        T_cam_world = se3.inv(s.camera.T_world_camera("left"))
+        nominal, before, after, found_b, found_a = [], [], [], 0, 0
+        for k in range(n):
+            demo = demonstrate(s.cell.design, s.cell.needle, 1, T_WORLD_MANDREL, seed=seed + k, pairs=[0])
+            T_true = demo.T_tool_needle_a[0]
+            g, why, _ = sw._show_needle_by_hand(
+                s, source, demo, T_cam_world, T_cam_world @ demo.tool_poses["driver_a"][0]
+            )
+            found_b += why == "vision"
+            before.append(_grasp_errors(g, T_true, s.cell.needle))
+            nominal.append(_grasp_errors(s.cell.needle.T_tool_needle(), T_true, s.cell.needle))
+            g, why, _ = sw._show_needle_by_hand(s, source, demo, T_cam_world)
+            found_a += why == "vision"
+            after.append(_grasp_errors(g, T_true, s.cell.needle))
+        source.close()
+    finally:
+        s.close()
+    print("  demonstration cell (the person's driver A):")
+    _grasp_line("nominal grasp", nominal, 0, n)
+    _grasp_line("at the demonstration's first pose (before)", before, found_b, n)
+    _grasp_line("shown to the cameras (after)", after, found_a, n)
+    print(f"  wall time {time.perf_counter() - t_start:.0f} s   [goal: tilt well under 1.5 deg, tip < 0.3 mm]")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--poses", type=int, default=1000)
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--quick", action="store_true", help="100 poses, 60 frames")
     ap.add_argument("--needles", type=int, default=50)
-    ap.add_argument("--only", choices=["accuracy", "continuity", "throughput", "needle"])
+    ap.add_argument("--needle-grasps", type=int, default=20, help="random grasps of --only needle-sim")
+    ap.add_argument("--only", choices=["accuracy", "continuity", "throughput", "needle", "needle-sim"])
     a = ap.parse_args()
     if a.quick:
         a.poses, a.frames, a.needles = 100, 60, 10
@@ -268,6 +373,8 @@ def main() -> None:
         throughput(a.frames)
     if a.only in (None, "needle"):
         needle(a.needles)
+    if a.only == "needle-sim":  # minutes of simulation: only when asked
+        needle_sim(a.needle_grasps)
 
 
 if __name__ == "__main__":

@@ -66,8 +66,11 @@ def test_demonstrations_are_tracked_recorded_and_learnt(learnt):
         assert d.metadata["grasps"][0]["tool"] == "driver_a"
         # The tracker saw the tools to within a millimetre of the truth (median).
         assert max(r.tracking_error_m.values()) < 1e-3
-        # The recorded grasp (vision's, or the nominal one when it is not found) is within a millimetre.
-        assert r.grasp_error_m < 1e-3
+        # The person showed the needle to the cameras first: the grasp recorded is vision's, the needle's
+        # centre to within half a millimetre and its orientation (slip included) to a couple of degrees.
+        assert r.grasp_source == "vision", r.grasp_source
+        assert d.metadata["grasp_source"] == "vision"
+        assert r.grasp_error_m < 0.5e-3 and r.grasp_error_rad < np.radians(2.5)
     assert len(model.primitives) == 5
     assert TaskModel.load(out / "task.json").tools == model.tools
 
@@ -121,6 +124,7 @@ def test_a_stitch_reports_success_or_a_reason(one_stitch):
         assert st.reason in REASONS or st.reason in EXECUTOR_REASONS.values()
         assert st.detail
     assert st.seeds == {"stitch": [3, 0]}
+    assert st.grasp_source == "vision", st.grasp_source  # A showed the needle to the cameras
     assert np.isfinite(st.cycle_time_s) and st.cycle_time_s > 0
 
 

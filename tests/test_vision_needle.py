@@ -128,3 +128,55 @@ def test_on_the_simulated_cell_no_grasp_is_made_up():
         assert "clutter" in str(exc) or "needle pixels" in str(exc)
     else:
         assert np.linalg.norm(g.tip_tool(cell.needle) - tip) < 1e-3
+
+
+def test_on_the_simulated_cell_the_grasp_is_measured_where_the_driver_shows_the_needle():
+    """Held up in front of the cameras (the cell's viewing pose), the wire is seen against the table: grasp
+    offsets like Task 2's (slip 0.03 rad, 1 sigma; tilt about the jaws 2-3 deg, Task 2's 1.5 deg sigma
+    at 1.3-2 sigma, so that the nominal grasp is clearly off) are measured from the tracked driver, the
+    tip to a few tenths of a millimetre and the plane's tilt to a fraction of the offset; a needle
+    looked for where it is not is refused."""
+    from scipy.spatial.transform import Rotation
+
+    from visuoteach.experiments.sewing import SIM_NEEDLE_DETECTION, needle_view_pose
+    from visuoteach.sim import CameraConfig, SimCamera, build_cell, sewing_cell
+    from visuoteach.vision.tracker import Tracker, TrackerConfig
+
+    cell = build_cell(sewing_cell("demonstration", seed=0))
+    cam = SimCamera(cell, CameraConfig(seed=0), streaming=False)
+    rng = np.random.default_rng(4)
+    tracker = Tracker(cam.true_rig(), [load_tools()["driver_a"]], TrackerConfig(threads=1))
+    tips, tilts, slips, nominal_tilts = [], [], [], []
+    try:
+        rig, T_world_cam = cam.true_rig(), cam.T_world_camera("left")
+        cell.set_pose("driver_a", T_world_cam @ needle_view_pose(rig))
+        spec = cell.needle
+        for i in range(5):
+            slip, tilt = rng.normal(0.0, 0.03), rng.choice([-1, 1]) * np.radians(rng.uniform(2.0, 3.0))
+            T_true = se3.from_rotvec([0.0, tilt, 0.0]) @ spec.T_tool_needle(spec.grasp_angle_rad + slip)
+            cell.attach_needle("driver_a", T_true)
+            pair = cam.capture(index=i)
+            tracker.reset()
+            pose = tracker.step(pair)[0]
+            assert pose.ok
+            images = (pair.left.image, pair.right.image)
+            g = detect_needle_grasp(
+                rig, images, pose.T_cam_tool, spec, tool_covariance=pose.covariance, **SIM_NEEDLE_DETECTION
+            )
+            tip = se3.transform_points(T_true, spec.tip)
+            tips.append(np.linalg.norm(g.tip_tool(spec) - tip))
+            # The needle plane's tilt about the jaws' axis (tool y): its normal's turn in the tool's xz plane.
+            n_est, n_true = g.T_tool_needle[:3, 2], T_true[:3, 2]
+            tilts.append(abs(np.arctan2(n_est[0], n_est[2]) - np.arctan2(n_true[0], n_true[2])))
+            nominal_tilts.append(abs(tilt))
+            slips.append(abs(Rotation.from_matrix(T_true[:3, :3].T @ g.T_tool_needle[:3, :3]).as_rotvec()[2]))
+        # Looking for it 2 cm away from the driver finds nothing there, and says so.
+        with pytest.raises(NeedleNotFoundError):
+            T_off = se3.make(None, [0.02, 0.0, 0.0]) @ pose.T_cam_tool
+            detect_needle_grasp(rig, images, T_off, spec, **SIM_NEEDLE_DETECTION)
+    finally:
+        cam.close()
+    assert np.max(tips) < 0.3e-3
+    assert np.median(tilts) < np.radians(0.75) and np.max(tilts) < np.radians(1.2)
+    assert np.median(slips) < 0.03
+    assert np.median(tilts) < 0.35 * np.median(nominal_tilts)  # measured, not the nominal grasp

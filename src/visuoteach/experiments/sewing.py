@@ -6,16 +6,19 @@ drivers, the mandrel on a stand). Each demonstration is one cycle of the simulat
 frames the cameras deliver are tracked by the real :class:`~visuoteach.vision.tracker.Tracker` through a
 calibrated rig, and written with :class:`~visuoteach.demo.recording.Recorder` (tool poses, the person's
 jaw events, metadata with the initial states, the object ``"needle"``, the task frame ``"mandrel"`` and
-the grasp of driver A measured by :func:`~visuoteach.vision.needle.detect_needle_grasp` on the first
-frame). :func:`learn_demonstrations` reads them back and fits the :class:`~visuoteach.learn.TaskModel`.
+the grasp of driver A measured by :func:`~visuoteach.vision.needle.detect_needle_grasp` where the person
+first shows the needle to the cameras, :func:`needle_view_pose`). :func:`learn_demonstrations` reads them
+back and fits the :class:`~visuoteach.learn.TaskModel`.
 All demonstrations are on pair 0: the learnt references are relative to that pair's stitch frame, which
 the design file maps to any other pair.
 
 **Reproduction** (:func:`run_stitches`): the robots cell, calibrated and registered by
 :mod:`visuoteach.experiments.session`. Per stitch: drivers A and B go to their start postures; arm C
 presents the slot pair (:func:`~visuoteach.sim.robot.present_slot_pair`) from a home pose perturbed a
-little (the mandrel pose varies); the needle is put in A's jaws with a random grasp offset; the grasp is
-re-detected by vision; the executor runs the five primitives of :func:`~visuoteach.control.taskref.task_reference`
+little (the mandrel pose varies); the needle is put in A's jaws with a random grasp offset; A shows it
+to the cameras (:func:`needle_view_pose`, away from the mandrel, whose slots' bright strips pass for wire),
+the grasp is measured there by vision and A returns to its start; the executor runs the five primitives
+of :func:`~visuoteach.control.taskref.task_reference`
 under servoing, in the frame ``T_cam_mandrel @ T_mandrel_stitch(pair) @ inv(T_mandrel_stitch(0))`` from
 the tracked mandrel. Between primitives the grasps follow the handovers (the new holder's grasp from the
 two drivers' tracked poses while both hold the needle). The needle passes between the drivers as the
@@ -56,6 +59,7 @@ __all__ = [
     "StitchOutcome",
     "flange_roll_range",
     "learn_demonstrations",
+    "needle_view_pose",
     "nominal_grasp",
     "plot_results",
     "record_demonstrations",
@@ -156,7 +160,10 @@ def record_demonstrations(
 
 
 def _record_one(session: Session, source: VisionSource, demo, T_cam_world, path: Path, seed: int) -> DemoRecord:
-    cell, camera, rig = session.cell, session.camera, source.tracker.rig
+    cell, camera = session.cell, session.camera
+    # The person first shows the needle in A's jaws to the cameras, held up in front of them (where the
+    # wire is seen against the table, not across the mandrel's slots), as a cell measures the grasp.
+    shown = _show_needle_by_hand(session, source, demo, T_cam_world)
     # Start on the next camera period, after the frames of the previous demonstration are out.
     t0 = float(np.ceil((cell.t + 0.3) * 10.0) / 10.0)
     for name, T in demo.bodies().items():
@@ -185,10 +192,11 @@ def _record_one(session: Session, source: VisionSource, demo, T_cam_world, path:
             break
     for name in demo.bodies():
         cell.stop(name)
-    # The grasp, measured on the first frame (the paper detects it at the start of each cycle). On the
-    # rendered 640 x 480 frames the needle is a wire a pixel wide; when vision does not find it, the
-    # design's nominal grasp is recorded instead, and the metadata says so.
-    grasp, grasp_source, g_res = _detect_grasp(rig, first_frame, "driver_a", cell.needle)
+    # The grasp, measured where the person showed the needle (the paper detects it at the start of each
+    # cycle). Not on the first frame: there the wire crosses the mandrel's slots, whose bright strips
+    # pass for wire. When vision does not find it, the design's nominal grasp is recorded instead, and
+    # the metadata says so.
+    grasp, grasp_source, g_res = shown
     true = demo.T_tool_needle_a[0]
     g_err = float(se3.translation_distance(grasp, true))
     g_rad = float(se3.rotation_angle(grasp, true))
@@ -229,6 +237,78 @@ def _record_one(session: Session, source: VisionSource, demo, T_cam_world, path:
     return DemoRecord(path, seed, float(demo.times[-1]), grasp_source, g_err, g_rad, g_res, err, lost)
 
 
+#: Detector settings for the simulated cell's renders (sharp, one-pixel wire; the jaws' bright faces beside
+#: it): see :func:`~visuoteach.vision.needle.detect_needle_grasp`.
+SIM_NEEDLE_DETECTION = {"jaws_m": (0.0018, 0.012), "grow_threshold": 0.15}
+
+
+def needle_view_pose(
+    rig: StereoRig,
+    distance_m: float = 0.14,
+    below_rad: float = 0.1,
+    from_edge_on_rad: float = float(np.radians(40.0)),
+    shaft_azimuth_rad: float = float(np.radians(35.0)),
+    needle_radius_m: float = 0.004,
+) -> NDArray[np.float64]:
+    """Where a driver shows its needle to the cameras (``T_cam_tool``, left camera frame), shape (4, 4).
+
+    The needle's centre (of its nominal grasp, ``needle_radius_m`` from the jaws) sits on the rig's
+    midline, ``distance_m`` from the cameras and ``below_rad`` below their axes, where both views see
+    it against the table, away from the mandrel and the arms. The driver's axis (the needle's normal)
+    is ``pi/2 + from_edge_on_rad`` from the line of sight, pointing towards the cameras, so that the
+    marker body, 60 mm back along the shaft, is farther away than the needle and in both views; the
+    shaft recedes to the left and up by ``shaft_azimuth_rad``; the needle hangs from the jaws across the
+    line of sight. Close and oblique, the arc is ~35 px long, its tip end shows the slip and its plane's
+    tilt moves the tip by about a pixel per degree. Chosen on the simulated cell (tilt and tip errors
+    over 10-16 random grasps, tracked driver) against edge-on views at 0.14 m (slip unobserved: 0.035
+    rad), 50 degrees from edge-on at 0.17 m (tilt p90 1.6 degrees), and views from the needle's front
+    (the shaft towards the cameras: the markers then too close and lost).
+    """
+    mid_x = -0.5 * float(rig.T_right_left[0, 3])
+    c = np.array([mid_x, below_rad * distance_m, distance_m])
+    los = c / np.linalg.norm(c)
+    side = np.array([np.cos(shaft_azimuth_rad), np.sin(shaft_azimuth_rad), 0.0])
+    side -= (side @ los) * los
+    side /= np.linalg.norm(side)
+    a = 0.5 * np.pi + from_edge_on_rad
+    z = np.cos(a) * los + np.sin(a) * side
+    x = np.cross(los, z)
+    x /= np.linalg.norm(x)
+    R = np.column_stack([x, np.cross(z, x), z])
+    # The needle's centre is at (-r, 0, 0) in the tool frame (the nominal grasp): the jaws are r along x.
+    return se3.make(R, c + needle_radius_m * x)
+
+
+def _show_needle_by_hand(
+    session: Session, source: VisionSource, demo, T_cam_world, T_cam_tool_show=None, settle_s: float = 0.25
+):
+    """The simulated person holds driver A with the needle at ``T_cam_tool_show`` (:func:`needle_view_pose`
+    by default; the other bodies at the demonstration's start) until the cameras have seen it;
+    ``_detect_grasp`` on the first frame taken there with driver A tracked."""
+    cell, camera, rig = session.cell, session.camera, source.tracker.rig
+    T_world_cam = se3.inv(T_cam_world)
+    T_show = T_world_cam @ (needle_view_pose(rig) if T_cam_tool_show is None else T_cam_tool_show)
+    start = {name: T[0] for name, T in demo.bodies().items()}
+    start["driver_a"] = T_show
+    start["needle"] = T_show @ demo.T_tool_needle_a[0]
+    t_show = cell.t
+    hold = settle_s + camera.config.latency_s + 4.0 / camera.config.rate_hz
+    for name, T in start.items():
+        cell.play(name, np.array([t_show, t_show + hold]), np.stack([T, T]))
+    source.tracker.reset()
+    shown = None
+    while cell.t < t_show + hold and shown is None:
+        cell.advance_to(cell.t + 0.005)
+        while (frame := camera.poll()) is not None:
+            got = {p.tool: p for p in source.tracker.step(frame)}
+            pose = got.get("driver_a")
+            if frame.left.t_capture >= t_show + 1e-6 and pose is not None and pose.ok:
+                shown = (frame, got)
+    for name in start:
+        cell.stop(name)
+    return _detect_grasp(rig, shown, "driver_a", cell.needle)
+
+
 def _detect_grasp(rig: StereoRig, first_frame, tool: str, needle) -> tuple[NDArray[np.float64], str, float]:
     """``(T_tool_needle, source, residual_px)``: vision's grasp on the frame, or the nominal one."""
     if first_frame is None:
@@ -238,7 +318,14 @@ def _detect_grasp(rig: StereoRig, first_frame, tool: str, needle) -> tuple[NDArr
     if pose is None or not pose.ok:
         return needle.T_tool_needle(), f"nominal ({tool} not tracked)", float("nan")
     try:
-        g = detect_needle_grasp(rig, (frame.left.image, frame.right.image), pose.T_cam_tool, needle)
+        g = detect_needle_grasp(
+            rig,
+            (frame.left.image, frame.right.image),
+            pose.T_cam_tool,
+            needle,
+            tool_covariance=pose.covariance,
+            **SIM_NEEDLE_DETECTION,
+        )
     except NeedleNotFoundError as exc:
         return needle.T_tool_needle(), f"nominal (vision: {exc})", float("nan")
     return g.T_tool_needle, "vision", float(g.residual_px)
@@ -481,6 +568,73 @@ def _go_home(session: Session, arm: str, q: NDArray[np.float64], timeout_s: floa
     robot.rest_q = q.copy()
 
 
+def _fresh_poses(session: Session, tap: _Tap, source: VisionSource, tool: str, timeout_s: float = 1.0):
+    """Poll until a frame exposed from now on has ``tool`` tracked: ``(frame, poses)``, or None."""
+    clock = session.clock
+    t_from = clock.now()
+    t_end = t_from + timeout_s
+    while clock.now() < t_end:
+        _wait(clock, 0.01)
+        if not source.poll():
+            continue
+        pose = source.latest.get(tool)  # of the last frame polled, tap.last
+        if pose is not None and pose.ok and pose.t >= t_from and tap.last is not None:
+            return tap.last, dict(source.latest)
+    return None
+
+
+def _show_needle_by_robot(
+    session: Session, tap: _Tap, source: VisionSource, q_start: NDArray[np.float64], needle, corrections: int = 2
+) -> tuple[NDArray[np.float64], str]:
+    """Arm A turns the needle in its jaws towards the cameras at :func:`needle_view_pose` (through a
+    waypoint 3 cm back along the shaft from its start, clear of the mandrel), corrects its pose there
+    from the tracked driver (look and move, up to ``corrections`` times), the grasp is measured
+    (``_detect_grasp``), and A returns to ``q_start``. Returns ``(T_tool_needle, source)``; the nominal
+    grasp, with why, when the pose is out of reach or vision does not find the needle."""
+    from visuoteach.control.driver import JointLimitError, UnreachableError
+
+    robot, rig = session.robots["A"], session.rig
+    T_base_cam = se3.inv(session.T_cam_base("A"))
+    T_view = needle_view_pose(rig)
+
+    def solve(T_cam_tool, seeds):
+        T_base_ee = T_base_cam @ T_cam_tool @ se3.inv(robot.T_ee_tool)
+        for q0 in seeds:
+            try:
+                return robot.inverse_kinematics(T_base_ee, q0)
+            except (JointLimitError, UnreachableError):
+                continue
+        return None
+
+    T_start = se3.inv(T_base_cam) @ robot.forward_kinematics(q_start) @ robot.T_ee_tool
+    q_back = solve(T_start @ se3.make(t=[0.0, 0.0, -0.03]), [q_start])
+    q_view = solve(T_view, [q_start + np.eye(7)[6] * d for d in (0.0, -1.5, 1.5, -3.0, 3.0)])
+    if q_back is None or q_view is None:
+        return needle.T_tool_needle(), "nominal (the needle's viewing pose is out of reach)"
+    try:
+        _go_home(session, "A", q_back)
+        _go_home(session, "A", q_view)
+        shown = _fresh_poses(session, tap, source, "driver_a")
+        T_cmd = T_view
+        for _ in range(corrections):
+            if shown is None:
+                break
+            T_seen = shown[1]["driver_a"].T_cam_tool
+            if se3.translation_distance(T_seen, T_view) < 1e-3 and se3.rotation_angle(T_seen, T_view) < 0.02:
+                break
+            T_cmd = T_view @ se3.inv(T_seen) @ T_cmd
+            q = solve(T_cmd, [q_view])
+            if q is None:
+                break
+            _go_home(session, "A", q)
+            shown = _fresh_poses(session, tap, source, "driver_a")
+        grasp, why, _ = _detect_grasp(rig, shown, "driver_a", needle)
+    finally:
+        _go_home(session, "A", q_back)
+        _go_home(session, "A", q_start)
+    return grasp, why
+
+
 def run_stitches(
     session: Session,
     model: TaskModel,
@@ -587,13 +741,8 @@ def run_stitches(
             T_grasp = se3.from_rotvec([0.0, tilt, 0.0]) @ needle.T_tool_needle(needle.grasp_angle_rad + slip)
             cell.set_jaw("driver_a", True)
             cell.attach_needle("driver_a", T_grasp)
-            source.poll()
-            _wait(clock, 0.5)
-            source.poll()
-            got = dict(source.latest)
-            grasp_a, grasp_source, _ = _detect_grasp(
-                session.rig, (tap.last, got) if tap.last else None, "driver_a", needle
-            )
+            # A shows the needle to the cameras, away from the mandrel, and comes back to its start.
+            grasp_a, grasp_source = _show_needle_by_robot(session, tap, source, q_home["A"], needle)
 
             def frame_slot(pair=pair):
                 pose = source.latest.get("mandrel")

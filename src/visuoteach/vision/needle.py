@@ -101,6 +101,7 @@ def segment_needle(
     polarity: Literal["bright", "dark", "any"] = "bright",
     threshold_sigmas: float = 6.0,
     relative_threshold: float = 0.45,
+    grow_threshold: float | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Pixels of a thin wire inside a band of an image, and their ridge strengths (signal to noise).
 
@@ -124,6 +125,11 @@ def segment_needle(
         Fraction of the band's strongest response a pixel needs: the wire's flanks and faint clutter
         fall below it (0.45 measured best on renders, against 0.25 and 0.35: tip error p95 0.41 mm
         against 0.66 and 0.50 on 30 of the benchmark's grasps).
+    grow_threshold : float, optional
+        Hysteresis: also keep the pixels above this fraction of the band's strongest response (and half
+        ``threshold_sigmas``) that are 8-connected to a kept one. A wire's ridge response fades over its
+        last pixels, where the filter sees it end; without growing, the wire seems to stop a few pixels
+        short of the needle's tip, which the fit then reads as slip. None: no growing.
 
     Returns
     -------
@@ -151,6 +157,14 @@ def segment_needle(
         snr = v if snr is None else np.maximum(snr, v)
     thr = max(threshold_sigmas, relative_threshold * float(snr.max()))
     keep = snr > thr
+    if grow_threshold is not None and np.any(keep):
+        low = snr > max(0.5 * threshold_sigmas, grow_threshold * float(snr.max()))
+        img = np.zeros((y1 - y0 + 2, x1 - x0 + 2), np.uint8)
+        img[ys[low] - y0 + 1, xs[low] - x0 + 1] = 1
+        _, labels = cv2.connectedComponents(img, connectivity=8)
+        lab = labels[ys - y0 + 1, xs - x0 + 1]
+        seeds = np.unique(lab[keep & low])
+        keep |= low & np.isin(lab, seeds[seeds > 0])
     return np.column_stack([xs[keep], ys[keep]]).astype(float), snr[keep].astype(float)
 
 
@@ -165,6 +179,26 @@ def _arc_band(rig: StereoRig, v: int, T_cam_needle_list, needle: NeedleSpec, wid
             continue
         cv2.polylines(mask, [np.round(p).astype(np.int32).reshape(-1, 1, 2)], False, 255, 1)
     mask = cv2.dilate(mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * int(width_px) + 1,) * 2))
+    return mask > 0
+
+
+def _jaws_mask(
+    rig: StereoRig, v: int, T_cam_tool: NDArray[np.float64], radius_m: float, length_m: float, margin_px: float
+) -> NDArray[np.bool_]:
+    """Pixels within ``radius_m`` (and ``margin_px``) of the driver's axis from its origin back ``length_m``
+    along its ``-z``: the jaws and the shaft's end, whose edges a ridge filter takes for wire."""
+    cam = (rig.left, rig.right)[v]
+    T = (np.eye(4), rig.T_right_left)[v] @ T_cam_tool
+    w, h = cam.image_size
+    axis = se3.transform_points(T, np.column_stack([np.zeros((12, 2)), np.linspace(0.0, -length_m, 12)]))
+    mask = np.zeros((h, w), np.uint8)
+    if np.any(axis[:, 2] <= 1e-3):
+        return mask > 0
+    p = cam.project(axis)
+    if not np.all(np.isfinite(p)):
+        return mask > 0
+    r_px = float(cam.K[0, 0]) * radius_m / float(axis[:, 2].min()) + margin_px
+    cv2.polylines(mask, [np.round(p).astype(np.int32).reshape(-1, 1, 2)], False, 255, 2 * int(np.ceil(r_px)) + 1)
     return mask > 0
 
 
@@ -184,6 +218,8 @@ def detect_needle_grasp(
     grasp_sigma_m: float = 3e-4,
     min_inlier_share: float = 0.9,
     tool_covariance: NDArray[np.float64] | None = None,
+    jaws_m: tuple[float, float] | None = None,
+    grow_threshold: float | None = None,
 ) -> NeedleGrasp:
     """Measure ``T_tool_needle`` from a stereo pair and the holding tool's pose.
 
@@ -222,6 +258,18 @@ def detect_needle_grasp(
         tool pose is uncertain the grasp prior widens by it (per tool axis, in quadrature): the needle
         then follows its pixels rather than a jaw position that is itself off. Without it the tool pose
         is taken as exact.
+    jaws_m : (float, float), optional
+        ``(radius, length)`` (m) of the driver's jaws about its axis, from the tool origin back along its
+        ``-z``: their image (and 2 px around it) is left out of the search, and the arc owes no pixels
+        there (the jaws hide or clutter the wire). For views where the jaws' flat, bright faces sit
+        beside the wire (the simulated cell's ``(0.0018, 0.012)``); None, the default, masks nothing:
+        where the shaft points at the camera the mask would cover the whole needle (the synthetic
+        benchmark's grasps: 11 of 20 lost).
+    grow_threshold : float, optional
+        Hysteresis in the segmentation (:func:`segment_needle`): the wire's last pixels at the tip, where
+        the ridge response fades, are kept, so the fit does not read a short wire as slip. For sharp,
+        unblurred renders (the simulated cell: 0.15; slip error 0.24 rad without it at the cell's viewing
+        pose); on blurred ones it grows into the flanks and the noise (None, the default).
 
     Returns
     -------
@@ -275,7 +323,11 @@ def detect_needle_grasp(
     px, wt, dts = [], [], []
     for v in (0, 1):
         band = _arc_band(rig, v, band_poses, needle, band_px)
-        p, s = segment_needle(grays[v], band, sigma_px=sigma_px, polarity=polarity)
+        hidden = None
+        if jaws_m is not None:
+            hidden = _jaws_mask(rig, v, T_cam_tool, jaws_m[0], jaws_m[1], 2.0)
+            band &= ~hidden
+        p, s = segment_needle(grays[v], band, sigma_px=sigma_px, polarity=polarity, grow_threshold=grow_threshold)
         if len(p) < min_pixels:
             side = "left" if v == 0 else "right"
             raise NeedleNotFoundError(
@@ -285,7 +337,10 @@ def detect_needle_grasp(
         wt.append(np.sqrt(s / np.median(s)).clip(0.3, 2.0))
         mask = np.full(grays[v].shape, 255, np.uint8)
         mask[p[:, 1].astype(int), p[:, 0].astype(int)] = 0
-        dts.append(cv2.distanceTransform(mask, cv2.DIST_L2, 5))
+        dt = cv2.distanceTransform(mask, cv2.DIST_L2, 5)
+        if hidden is not None:
+            dt[hidden] = 0.0  # where the jaws hide or clutter the wire, the arc owes no pixels
+        dts.append(dt)
     cams = (rig.left, rig.right)
     T_views = (np.eye(4), rig.T_right_left)
     arc = needle.points(48)
