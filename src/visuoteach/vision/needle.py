@@ -268,8 +268,10 @@ def detect_needle_grasp(
     grow_threshold : float, optional
         Hysteresis in the segmentation (:func:`segment_needle`): the wire's last pixels at the tip, where
         the ridge response fades, are kept, so the fit does not read a short wire as slip. For sharp,
-        unblurred renders (the simulated cell: 0.15; slip error 0.24 rad without it at the cell's viewing
-        pose); on blurred ones it grows into the flanks and the noise (None, the default).
+        unblurred renders (the simulated cell: 0.15; with the needle 0.14 m away, slip error median 0.18
+        rad without it, 0.02 with it, over 8 grasps); on blurred ones it grows into the flanks and the
+        noise (the synthetic benchmark's tip error median 0.38 mm with it, 0.32 without: None, the
+        default).
 
     Returns
     -------
