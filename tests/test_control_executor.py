@@ -308,3 +308,47 @@ def test_reference_faster_than_the_servo_limits_is_slowed_not_lagged():
     assert e_slow < 0.5 * e_raw  # ... and the tool's orientation kept up with it
     with pytest.raises(InvalidInputError, match="speed_fraction"):
         _executor(_cell(), speed_fraction=1.5)
+
+
+def _start_here_task(cell):
+    """A reference in the camera frame that starts where the registration predicts the tool is now."""
+    arm = cell.arms["A"]
+    T0 = cell.T_cam_base["A"] @ arm.state().T_base_ee @ arm.T_ee_tool
+    t, T = _line(1.0, 0.01)
+    return TaskReference((PrimitiveReference("p", (ToolTrack("A", t, T0 @ T),)),))
+
+
+def _track_start(result):
+    tr = result.traces["A"]
+    moved = np.flatnonzero(se3.translation_distance(tr.T_cam_target, tr.T_cam_target[0]) > 0)
+    return int(moved[0])
+
+
+def test_approach_waits_for_vision_frames_when_asked():
+    # The reference starts where the registration's prediction puts the tool: within tolerance at once,
+    # so without a frame count the track starts on the prior (the registration's few mm of error).
+    off = {}
+    for n_frames in (0, 3):
+        cell = _cell(7)
+        res = _executor(cell, approach_min_frames=n_frames).run(_start_here_task(cell))
+        assert res.ok
+        k = _track_start(res)
+        tr = res.traces["A"]
+        _, e_true = _true_errors(cell, res, "A")
+        off[n_frames] = (tr.t[k] - tr.t[0], e_true[k])
+    assert off[0][0] < 0.01
+    assert off[3][0] >= 0.1 + 2 / 30 - 1e-3  # the latency, then three frames
+    assert off[3][1] < 0.3 * off[0][1]  # the true tool was brought to the reference first
+    with pytest.raises(InvalidInputError, match="approach_min_frames"):
+        _executor(_cell(7), approach_min_frames=-1)
+
+
+def test_prior_covariance_sets_the_filters_start():
+    cell = _cell(8)
+    P0 = np.diag([4e-6] * 3 + [1e-4] * 3)
+    ex = _executor(cell, prior_covariance={"A": P0})
+    ex._start()
+    np.testing.assert_allclose(ex.robots["A"].kf.P, P0, atol=1e-15)
+    ex = _executor(_cell(8))
+    ex._start()
+    np.testing.assert_allclose(ex.robots["A"].kf.P, R_CAM, atol=1e-15)

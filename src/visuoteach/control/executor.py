@@ -5,7 +5,8 @@ Per primitive, all robots run one loop at the robot rate (``dt_s``) on the share
 1. **jaws** at the start (closes before opens, each followed by ``jaw_wait_s``), so at a handover both
    jaws are closed before the giver's opens;
 2. **approach**: servo to each track's first pose (the reference clock waits) until every robot is within
-   ``approach_tol_m`` / ``approach_tol_rad`` or ``approach_timeout_s`` passes;
+   ``approach_tol_m`` / ``approach_tol_rad`` (and, servoing, its filter has fused ``approach_min_frames``
+   vision poses since the run began) or ``approach_timeout_s`` passes;
 3. **track**: the reference clock runs, scaled by the primitive's speed schedule; every robot follows its
    own track (static tracks hold);
 4. **settle** on the last poses until within ``settle_tol_m`` or ``settle_timeout_s``;
@@ -254,8 +255,16 @@ class Executor:
     safety : SafetyConfig, optional
     Q, R : ndarray, shape (6, 6), optional
         The filters' noise (the paper's by default); ``kalman_kwargs`` go to :class:`DualRateKalman`.
+    prior_covariance : ndarray (6, 6) or dict of str to ndarray (6, 6), optional
+        Covariance of each filter's starting estimate ``T_cam_base @ T_base_tool`` (m^2, rad^2): how far
+        the registration's prediction may be off (e.g. from its residuals). None: ``R``.
     approach_tol_m, approach_tol_rad, approach_timeout_s, settle_tol_m, settle_timeout_s, jaw_wait_s
         Phase tolerances and times (m, rad, s).
+    approach_min_frames : int
+        Under servoing, an approach is not done before each moving robot's filter has fused this many
+        vision poses since the run began. The filter starts from the registration's prior (the open
+        loop's error, millimetres); an approach short enough to end within the camera's latency would
+        otherwise start tracking on that prior. 0 (the default): the tolerances alone.
     speed_fraction : float or None
         Where the reference would ask a robot for more than this fraction of its servo's speed limits,
         its clock slows down (the speed override of :meth:`_retime`, shared by all robots); None: never.
@@ -276,6 +285,7 @@ class Executor:
         Q: ArrayLike | None = None,
         R: ArrayLike | None = None,
         kalman_kwargs: Mapping[str, object] | None = None,
+        prior_covariance: ArrayLike | Mapping[str, ArrayLike] | None = None,
         approach_tol_m: float = 1e-3,
         approach_tol_rad: float = 0.01,
         approach_timeout_s: float = 3.0,
@@ -283,6 +293,7 @@ class Executor:
         settle_timeout_s: float = 1.0,
         jaw_wait_s: float = 0.2,
         speed_fraction: float | None = 0.8,
+        approach_min_frames: int = 0,
     ) -> None:
         missing = [r for r in robots if r not in tools or r not in T_cam_base]
         if missing:
@@ -297,6 +308,10 @@ class Executor:
             lim = limits.get(name) if isinstance(limits, Mapping) else limits
             self.robots[name] = _Robot(name, drv, tools[name], T_cam_base[name], lim or ServoLimits(), kf_args)
         self._by_tool = {r.tool: r for r in self.robots.values()}
+        self._prior: dict[str, NDArray[np.float64] | None] = {}
+        for name in self.robots:
+            P0 = prior_covariance.get(name) if isinstance(prior_covariance, Mapping) else prior_covariance
+            self._prior[name] = None if P0 is None else np.asarray(P0, dtype=float)
         self.approach_tol = (approach_tol_m, approach_tol_rad)
         self.approach_timeout_s, self.settle_tol_m, self.settle_timeout_s = (
             approach_timeout_s, settle_tol_m, settle_timeout_s,
@@ -305,6 +320,9 @@ class Executor:
         if speed_fraction is not None and not 0 < speed_fraction <= 1:
             raise InvalidInputError(f"Executor: speed_fraction must be in (0, 1], got {speed_fraction}")
         self.speed_fraction = speed_fraction
+        if approach_min_frames < 0:
+            raise InvalidInputError(f"Executor: approach_min_frames must be >= 0, got {approach_min_frames}")
+        self.approach_min_frames = int(approach_min_frames)
         self._jaw_events: list[tuple[float, str, str]] = []
         self._started = False
         self._k_prim = 0
@@ -468,7 +486,7 @@ class Executor:
         for r in self.robots.values():
             r.T_bt = r.driver.state().T_base_ee @ r.T_ee_tool
             r.kf.predict(t, r.T_bt)
-            r.kf.reset(r.T_cam_base @ r.T_bt)
+            r.kf.reset(r.T_cam_base @ r.T_bt, self._prior[r.name])
             r.last_fresh = t
             r.p_prev = r.T_bt[:3, 3].copy()
         self._started = True
@@ -516,6 +534,7 @@ class Executor:
                 self._check_divergence(n, e_m, t, ph)
                 if phase == "approach":
                     done &= e_m < self.approach_tol[0] and e_rad < self.approach_tol[1]
+                    done &= not self.servo or r.n_frames >= self.approach_min_frames
                 elif phase == "settle":
                     done &= e_m < self.settle_tol_m
             if holding:
