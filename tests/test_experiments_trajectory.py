@@ -2,11 +2,19 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
-from visuoteach.errors import InvalidInputError
-from visuoteach.experiments.trajectory import demonstrated_reference, dtw_errors
+from visuoteach.control.executor import ExecutionResult, Measurements
+from visuoteach.errors import DegenerateInputError, InvalidInputError
+from visuoteach.experiments.trajectory import (
+    demonstrated_reference,
+    dtw_errors,
+    measured_filter_noise,
+    registration_prior,
+)
 from visuoteach.geometry import se3
 
 
@@ -40,3 +48,37 @@ def test_demonstrated_reference_is_the_seeded_approach():
     r = np.hypot(T[:, 0, 3], T[:, 1, 3])
     assert r[-1] < r[0]
     assert se3.translation_distance(T[0], T[-1]) > 0.005
+
+
+def _measurements_run(n, seed=0):
+    """An executor result whose robot fused ``n`` vision poses: the tool moves along a line, vision sees
+    it with 0.05 mm noise, and the kinematics' error drifts by a random walk of 0.1 mm per frame."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / 30.0
+    T_true = se3.from_rotvec(np.outer(t, [0.0, 0.0, 0.2]), np.c_[0.02 * t, 0 * t, 0.3 + 0 * t])
+    drift = np.cumsum(rng.normal(scale=1e-4, size=(n, 3)), axis=0)
+    T_base = T_true.copy()
+    T_base[:, :3, 3] += drift
+    T_cam = T_true.copy()
+    T_cam[:, :3, 3] += rng.normal(scale=5e-5, size=(n, 3))
+    return ExecutionResult((), {}, (), {"A": Measurements(t, T_cam, T_base)})
+
+
+def test_measured_filter_noise_from_a_servo_run():
+    fn = measured_filter_noise(_measurements_run(300), "A")
+    q, r = np.sqrt(np.diag(fn.Q)), np.sqrt(np.diag(fn.R))
+    np.testing.assert_allclose(q[:3], 1e-4, rtol=0.35)  # the drift per frame
+    np.testing.assert_allclose(r[:3], 5e-5, rtol=0.5)  # vision's noise
+    assert np.all(q[3:] >= 1e-5 * 0.99) and np.all(r[3:] >= np.sqrt(3e-8) * 0.99)  # floored (no rotation noise)
+    assert fn.period_s == pytest.approx(1 / 30)
+    with pytest.raises(DegenerateInputError, match="25 needed"):
+        measured_filter_noise(_measurements_run(20), "A")
+    with pytest.raises(DegenerateInputError):
+        measured_filter_noise(_measurements_run(300), "B")
+
+
+def test_registration_prior_from_the_residuals():
+    fit = SimpleNamespace(rms_translation_m=6e-3, rms_rotation_rad=0.03)
+    P = registration_prior(SimpleNamespace(fit=fit))
+    assert P.shape == (6, 6)
+    assert np.trace(P[:3, :3]) == pytest.approx(36e-6) and np.trace(P[3:, 3:]) == pytest.approx(9e-4)

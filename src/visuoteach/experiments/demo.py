@@ -224,6 +224,8 @@ def _summary(command, cfg: DemoConfig, session, rig, regs, traj: TrajectoryResul
         },
         "trajectory": {
             "reference_duration_s": traj.reference_duration_s,
+            "servo_gain_per_s": cfg.trajectory.servo_gain,
+            "filter_noise": _noise_json(traj),
             "trials": [_trial_json(t) for t in traj.trials],
             "aborts": [
                 f"{'servo' if t.servo else 'open loop'} x{t.speed:g}: {t.reason}: {t.detail}" for t in traj.failures()
@@ -237,6 +239,19 @@ def _summary(command, cfg: DemoConfig, session, rig, regs, traj: TrajectoryResul
         results=results,
         sections=sections,
     )
+
+
+def _noise_json(traj: TrajectoryResult) -> dict:
+    """The servo trials' filter noise: per-axis standard deviations of Q (per frame period) and R, in mm
+    and deg, or null for the paper's."""
+    fn = traj.filter_noise
+    out: dict = {"note": traj.filter_noise_note, "Q": None, "R": None, "period_s": None}
+    if fn is not None:
+        for name, M in (("Q", fn.Q), ("R", fn.R)):
+            d = np.sqrt(np.diag(M))
+            out[name] = {"std_position_mm": (d[:3] * 1e3).tolist(), "std_rotation_deg": np.degrees(d[3:]).tolist()}
+        out["period_s"] = fn.period_s
+    return out
 
 
 def _trial_json(t) -> dict:

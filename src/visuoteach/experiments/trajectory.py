@@ -9,6 +9,16 @@ registration and the robot's own kinematics: the paper's baseline). The simulato
 tool (the paper used an optical tracker) is compared with the reference by DTW: per trial, the mean over
 the reference's samples of the translation and rotation error of the executed poses matched to them.
 The speed sweep runs the same reference at several sampling-rate ratios (task durations).
+
+The servo's filter noise is measured, not assumed: a first pass of the reference under servoing with the
+paper's Q and R (not counted) logs vision's poses with the robot's kinematic poses, and
+:func:`~visuoteach.control.noise.estimate_filter_noise` gives the Q and R of the counted trials. On the
+simulated cell the drift of the arm's kinematic error over a frame dominates (Q), vision's own noise is
+small (R), so the measured filter follows vision closely where the paper's (Q/R about 0.7) averages
+frames. The servo's gain (``servo_gain``) is what folds the filter's corrections into the motion: what is
+left of the robot's kinematic velocity error (the model's Jacobian against the arm's, some per cent here)
+is a velocity disturbance, and a proportional servo lags it by that velocity over the gain (at the
+default gain of 8/s, 0.4 mm at the reference's 20 mm/s mean speed; at 20/s, 0.2 mm).
 """
 
 from __future__ import annotations
@@ -20,9 +30,12 @@ import numpy as np
 from dtaidistance import dtw_ndim
 from numpy.typing import NDArray
 
-from visuoteach.control.executor import Executor
+from visuoteach.control.executor import ExecutionResult, Executor
+from visuoteach.control.noise import FilterNoise, estimate_filter_noise
+from visuoteach.control.pbvs import ServoLimits
 from visuoteach.control.reference import PrimitiveReference, TaskReference, ToolTrack
-from visuoteach.errors import InvalidInputError
+from visuoteach.control.registration import RobotRegistration
+from visuoteach.errors import DegenerateInputError, InvalidInputError
 from visuoteach.experiments.session import Session, VisionSource, register_robots, wait_until_still
 from visuoteach.geometry import se3
 from visuoteach.sim import demonstrate
@@ -35,6 +48,8 @@ __all__ = [
     "TrialResult",
     "demonstrated_reference",
     "dtw_errors",
+    "measured_filter_noise",
+    "registration_prior",
     "run_trajectory_trials",
 ]
 
@@ -65,6 +80,17 @@ class TrajectoryConfig:
         Seed of the simulated demonstration.
     sample_period_s : float
         Period at which the reference and the ground truth are sampled for the comparison (s).
+    servo_gain : float
+        Proportional gain of the servo (1/s; :class:`~visuoteach.control.pbvs.ServoLimits`, other limits
+        the defaults).
+    measure_filter_noise : bool
+        Measure the filter's Q and R in a first, uncounted servo pass (see the module docstring); False
+        keeps the paper's.
+    approach_min_frames : int
+        Vision poses the filter fuses before a trial's approach may end (the executor's
+        ``approach_min_frames``): the first trial after a registration starts at the reference's first
+        pose, so its approach is shorter than the camera's latency and would otherwise start tracking on
+        the registration's prior (a 3 mm, 1.7 deg error at the start of that trial's track).
     """
 
     trials: int = 5
@@ -76,10 +102,15 @@ class TrajectoryConfig:
     tool: str = "driver_a"
     demo_seed: int = 0
     sample_period_s: float = 0.01
+    servo_gain: float = 20.0
+    measure_filter_noise: bool = True
+    approach_min_frames: int = 3
 
     def __post_init__(self) -> None:
         if self.trials < 1 or not self.speeds or min(self.speeds) <= 0:
             raise InvalidInputError("trajectory: trials >= 1 and positive speeds needed")
+        if not self.servo_gain > 0:
+            raise InvalidInputError(f"trajectory: servo_gain must be positive, got {self.servo_gain}")
 
 
 @dataclass(frozen=True)
@@ -121,13 +152,19 @@ class TrialResult:
 
 @dataclass(frozen=True)
 class TrajectoryResult:
-    """Task 1's trials and sweep, and for the figures the reference and one executed path per mode."""
+    """Task 1's trials and sweep, and for the figures the reference and one executed path per mode.
+
+    ``filter_noise`` is the measured filter noise the servo trials ran with (None: the paper's Q and R,
+    when not measured or when the measuring pass gave too little to fit; ``filter_noise_note`` says why).
+    """
 
     trials: tuple[TrialResult, ...]
     sweep: tuple[TrialResult, ...]
     reference_duration_s: float
     T_cam_reference: NDArray[np.float64]
     executed: dict[str, NDArray[np.float64]] = field(default_factory=dict)
+    filter_noise: FilterNoise | None = None
+    filter_noise_note: str = ""
 
     def mean(self, servo: bool, registration: str = "task", what: str = "translation_error_m") -> float:
         """Mean of a figure over the completed demonstration-speed trials with or without servoing (NaN if
@@ -182,6 +219,43 @@ def dtw_errors(T_ref: NDArray[np.float64], T_exec: NDArray[np.float64]) -> tuple
     return float(et_ref.mean()), float(er_ref.mean()), float(et_ref.max())
 
 
+_MANDREL_WAIT_S = 2.0  # how long a trial waits for a tracked pose of the mandrel (s)
+
+# Floors of the measured filter noise's diagonal (m^2, rad^2): (0.01 mm)^2 and (0.01 deg)^2, below vision's
+# jitter on a still tool (a few hundredths of a millimetre), so they only keep the filter's gain defined
+# where an estimate clips at zero.
+_NOISE_FLOOR = np.array([1e-10, 1e-10, 1e-10, 3e-8, 3e-8, 3e-8])
+
+
+def measured_filter_noise(result: ExecutionResult, robot: str, max_lag: int = 5) -> FilterNoise:
+    """The filter noise of a robot from an executor run under servoing (the vision poses it fused, with its
+    kinematic poses at their capture times): :func:`~visuoteach.control.noise.estimate_filter_noise`
+    over lags of 1 to ``max_lag`` frames, each diagonal entry floored at (0.01 mm)^2 / (0.01 deg)^2.
+
+    Raises
+    ------
+    DegenerateInputError
+        If the run fused too few frames (fewer than ``5 * max_lag``).
+    """
+    m = result.measurements.get(robot)
+    if m is None or len(m.t) < 5 * max_lag:
+        n = 0 if m is None else len(m.t)
+        raise DegenerateInputError(f"trajectory: {n} vision poses fused, {5 * max_lag} needed to measure the noise")
+    fn = estimate_filter_noise(m.t, m.T_cam_tool, m.T_base_tool, max_lag=max_lag)
+    floor = np.diag(_NOISE_FLOOR)
+    return FilterNoise(np.maximum(fn.Q, floor), np.maximum(fn.R, floor), fn.period_s, fn.lag_variances)
+
+
+def registration_prior(registration: RobotRegistration) -> NDArray[np.float64]:
+    """Covariance (m^2, rad^2, shape (6, 6)) of a tool pose predicted through a registration, from its
+    residuals: each axis a third of the squared RMS translation and rotation residual. What the filter's
+    starting estimate ``T_cam_base @ T_base_tool`` may be off by (the arm's kinematic error left by the
+    registration), so its first vision poses are weighed against that, not against a vision pose's noise."""
+    var_t = registration.fit.rms_translation_m**2 / 3.0
+    var_r = registration.fit.rms_rotation_rad**2 / 3.0
+    return np.diag([var_t, var_t, var_t, var_r, var_r, var_r])
+
+
 def _tracking_window(T_cam_target: NDArray[np.float64]) -> slice:
     """Ticks during which the reference moved (the track phase), from the executor's trace."""
     moved = np.flatnonzero(np.any(np.abs(np.diff(T_cam_target[:, :3, 3], axis=0)) > 0, axis=1))
@@ -207,9 +281,17 @@ def run_trajectory_trials(
     T_cam_reference = T_cam_mandrel_true @ T_mandrel_tool
 
     def frame_mandrel() -> NDArray[np.float64]:
+        """The mandrel's latest tracked pose, waiting up to ``_MANDREL_WAIT_S`` of frames for one (the
+        tracker can take a few frames to find it again after arm C's registration moves)."""
+        clock = session.clock
+        t_end = clock.now() + _MANDREL_WAIT_S
         pose = source.latest.get("mandrel")
+        while (pose is None or not pose.ok) and clock.now() < t_end:
+            clock.sleep_until(clock.now() + 1.0 / 30.0)
+            source.poll()
+            pose = source.latest.get("mandrel")
         if pose is None or not pose.ok:
-            raise InvalidInputError("trajectory: the mandrel is not tracked")
+            raise InvalidInputError(f"trajectory: the mandrel is not tracked (no pose for {_MANDREL_WAIT_S:g} s)")
         return pose.T_cam_tool
 
     truth: list[NDArray[np.float64]] = []
@@ -223,7 +305,12 @@ def run_trajectory_trials(
     cell.add_hook(log_truth)
     robot = session.robots[cfg.arm]
 
-    def run(servo: bool, speed: float, registration: str) -> tuple[TrialResult, NDArray[np.float64]]:
+    def run(
+        servo: bool, speed: float, registration: str, noise: FilterNoise | None = None
+    ) -> tuple[TrialResult, NDArray[np.float64], ExecutionResult]:
+        kf = {} if noise is None else {"Q": noise.Q, "R": noise.R, "kalman_kwargs": {"q_period_s": noise.period_s}}
+        if noise is not None:  # the filter starts from the registration: as uncertain as its residuals say
+            kf["prior_covariance"] = registration_prior(session.registrations[cfg.arm])
         ex = Executor(
             {cfg.arm: robot},
             session.clock,
@@ -231,6 +318,9 @@ def run_trajectory_trials(
             tools={cfg.arm: cfg.tool},
             T_cam_base={cfg.arm: session.T_cam_base(cfg.arm)},
             servo=servo,
+            limits=ServoLimits(gain=cfg.servo_gain),
+            approach_min_frames=cfg.approach_min_frames,
+            **kf,
         )
         prim = PrimitiveReference(
             f"trajectory x{speed:g}",
@@ -238,6 +328,7 @@ def run_trajectory_trials(
             speed_times_s=np.array([0.0]),
             speed_ratio=np.array([speed]),
         )
+        frame_mandrel()  # tracked before the executor starts (it reads the frame at the primitive's start)
         truth.clear()
         logging[0] = True
         try:
@@ -253,9 +344,11 @@ def run_trajectory_trials(
             T_exec = se3.inv(T_world_cam) @ np.stack(truth[:n])[win][::step]
             dur = (win.stop - win.start) * 1e-3
         if len(T_exec) < 2:  # aborted before the reference moved: nothing to compare
-            return TrialResult(servo, registration, speed, nan, nan, nan, dur, False, out.reason, out.detail), T_exec
+            failed = TrialResult(servo, registration, speed, nan, nan, nan, dur, False, out.reason, out.detail)
+            return failed, T_exec, res
         et, er, emax = dtw_errors(T_cam_reference, T_exec)
-        return TrialResult(servo, registration, speed, et, er, emax, dur, out.ok, out.reason, out.detail), T_exec
+        trial = TrialResult(servo, registration, speed, et, er, emax, dur, out.ok, out.reason, out.detail)
+        return trial, T_exec, res
 
     try:
         return _trials(session, source, cfg, run, frame_mandrel, t_ref, T_mandrel_tool, T_cam_reference, progress)
@@ -268,6 +361,14 @@ def _trials(session, source, cfg, run, frame_mandrel, t_ref, T_mandrel_tool, T_c
         if progress is not None:
             progress(text)
 
+    noise, note = None, "the paper's Q and R (not measured)"
+    if cfg.measure_filter_noise:
+        say("measuring the filter's noise (one servo pass, not counted)")
+        res = run(True, 1.0, "home")[2]
+        try:
+            noise, note = measured_filter_noise(res, cfg.arm), "measured in a first servo pass"
+        except DegenerateInputError as e:
+            note = f"the paper's Q and R: {e}"
     trials, executed = [], {}
     registrations = ["home", "task"] if cfg.task_registration else ["home"]
     for registration in registrations:
@@ -282,7 +383,7 @@ def _trials(session, source, cfg, run, frame_mandrel, t_ref, T_mandrel_tool, T_c
                 say(
                     f"{registration} registration: trial {k + 1}/{cfg.trials} {'with' if servo else 'without'} servoing"
                 )
-                tr, T_exec = run(servo, 1.0, registration)
+                tr, T_exec, _ = run(servo, 1.0, registration, noise)
                 trials.append(tr)
                 if len(T_exec) >= 2:
                     executed.setdefault(f"{'servo' if servo else 'open loop'}, {registration} registration", T_exec)
@@ -290,8 +391,8 @@ def _trials(session, source, cfg, run, frame_mandrel, t_ref, T_mandrel_tool, T_c
     for speed in cfg.speeds:
         for servo in (True,) if cfg.sweep_servo_only else (True, False):
             say(f"speed x{speed:g} {'with' if servo else 'without'} servoing")
-            sweep.append(run(servo, speed, registrations[-1])[0])
-    return TrajectoryResult(tuple(trials), tuple(sweep), float(t_ref[-1]), T_cam_reference, executed)
+            sweep.append(run(servo, speed, registrations[-1], noise)[0])
+    return TrajectoryResult(tuple(trials), tuple(sweep), float(t_ref[-1]), T_cam_reference, executed, noise, note)
 
 
 def _move_to(session: Session, source: VisionSource, cfg: TrajectoryConfig, T_cam_tool: NDArray[np.float64]) -> None:
