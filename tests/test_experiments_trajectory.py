@@ -50,6 +50,24 @@ def test_demonstrated_reference_is_the_seeded_approach():
     assert se3.translation_distance(T[0], T[-1]) > 0.005
 
 
+def test_dtw_rotation_error_on_its_own_warp():
+    # The executed position lags the reference along the path while the orientation keeps time (the
+    # reference turns back and forth): on the positions' warp the lag shows up as a rotation error.
+    s = np.linspace(0.0, 1.0, 200)
+    ref = se3.from_rotvec(
+        np.outer(0.3 * np.sin(6 * np.pi * s), [0.0, 0.0, 1.0]), np.c_[0.05 * s, 0.01 * np.sin(2 * s), 0 * s]
+    )
+    lagged = ref.copy()
+    sl = np.clip(s - 0.03, 0.0, 1.0)
+    lagged[:, :3, 3] = np.c_[0.05 * sl, 0.01 * np.sin(2 * sl), 0 * s]
+    et, er, _ = dtw_errors(ref, lagged)
+    et_p, er_p, _ = dtw_errors(ref, lagged, rotation_alignment="position")
+    assert et == et_p and et < 1e-4
+    assert er < 1e-6 and er_p > 0.05
+    with pytest.raises(InvalidInputError, match="rotation_alignment"):
+        dtw_errors(ref, lagged, rotation_alignment="time")
+
+
 def _measurements_run(n, seed=0):
     """An executor result whose robot fused ``n`` vision poses: the tool moves along a line, vision sees
     it with 0.05 mm noise, and the kinematics' error drifts by a random walk of 0.1 mm per frame."""

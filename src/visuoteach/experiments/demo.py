@@ -197,6 +197,9 @@ def _summary(command, cfg: DemoConfig, session, rig, regs, traj: TrajectoryResul
     results["Task 1 servo rotation error"] = Result(
         traj.mean(True, "task", "rotation_error_rad") * deg, "deg", goal="<= 0.3 deg"
     )
+    results["Task 1 servo rotation error, on the positions' warp"] = Result(
+        traj.mean(True, "task", "rotation_error_position_aligned_rad") * deg, "deg"
+    )
     results["Task 1 open-loop error, task-region registration"] = Result(
         traj.mean(False, "task") * mm, "mm", paper=5.23, goal="about 5 mm"
     )
@@ -261,6 +264,11 @@ def _trial_json(t) -> dict:
         "speed": t.speed,
         "translation_error_mm": t.translation_error_m * 1e3 if np.isfinite(t.translation_error_m) else None,
         "rotation_error_deg": float(np.degrees(t.rotation_error_rad)) if np.isfinite(t.rotation_error_rad) else None,
+        "rotation_error_position_aligned_deg": (
+            float(np.degrees(t.rotation_error_position_aligned_rad))
+            if np.isfinite(t.rotation_error_position_aligned_rad)
+            else None
+        ),
         "max_translation_error_mm": t.max_translation_error_m * 1e3 if np.isfinite(t.max_translation_error_m) else None,
         "duration_s": t.duration_s,
         "ok": t.ok,

@@ -126,7 +126,7 @@ class TrialResult:
     speed : float
         Sampling-rate ratio.
     translation_error_m, rotation_error_rad : float
-        DTW-aligned mean errors against the reference (m, rad).
+        DTW-aligned mean errors against the reference (m, rad; each on its own warp, :func:`dtw_errors`).
     max_translation_error_m : float
     duration_s : float
         Duration of the tracking (s).
@@ -136,6 +136,9 @@ class TrialResult:
         The abort reason otherwise.
     detail : str
         The executor's account of an abort (empty when ok).
+    rotation_error_position_aligned_rad : float
+        The mean rotation error on the positions' warp instead (rad; :func:`dtw_errors` with
+        ``rotation_alignment="position"``), for comparison.
     """
 
     servo: bool
@@ -148,6 +151,7 @@ class TrialResult:
     ok: bool
     reason: str | None
     detail: str = ""
+    rotation_error_position_aligned_rad: float = float("nan")
 
 
 @dataclass(frozen=True)
@@ -197,25 +201,42 @@ def demonstrated_reference(
     return t - t[0], T_mandrel_tool
 
 
-def dtw_errors(T_ref: NDArray[np.float64], T_exec: NDArray[np.float64]) -> tuple[float, float, float]:
+def dtw_errors(
+    T_ref: NDArray[np.float64], T_exec: NDArray[np.float64], rotation_alignment: str = "rotation"
+) -> tuple[float, float, float]:
     """Mean translation (m) and rotation (rad) error and the largest translation error of an executed
-    trajectory against a reference, after aligning their positions by DTW.
+    trajectory against a reference, each after aligning the two by DTW.
 
     Each reference sample's error is the mean over the executed samples the warping path matches to it;
     the figures are means over the reference's samples, so a pause in the execution does not weigh more.
-    As with any DTW comparison, an error along the path's direction is absorbed by the warp: what is
-    measured is how far the executed path lies from the reference path, not its lag.
+    As with any DTW comparison, an error along the path is absorbed by the warp: what is measured is how
+    far the executed path lies from the reference path, not its lag. The translation error is taken along
+    a warp of the positions; the rotation error along a warp of the rotations (``rotation_alignment =
+    "rotation"``, DTW on the rotation matrices: how far the executed orientations lie from the reference's
+    path of orientations), or along the positions' warp (``"position"``). On the positions' warp any
+    sideways offset of the path matches samples at other times, whose orientation differs where the
+    reference turns (the demonstrated approach turns at up to 20 deg/s: 10 ms of mismatch is 0.2 deg), so
+    it charges the rotation with the translation's error.
     """
     if len(T_ref) < 2 or len(T_exec) < 2:
         raise InvalidInputError("dtw_errors: need at least two samples on each side")
+    if rotation_alignment not in ("rotation", "position"):
+        raise InvalidInputError(
+            f"dtw_errors: rotation_alignment must be 'rotation' or 'position', got {rotation_alignment!r}"
+        )
+    n = len(T_ref)
+
+    def per_reference(i: NDArray[np.int64], e: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.bincount(i, weights=e, minlength=n) / np.bincount(i, minlength=n)
+
     path = np.asarray(dtw_ndim.warping_path(T_ref[:, :3, 3].copy(), T_exec[:, :3, 3].copy(), use_c=True))
     i, j = path[:, 0], path[:, 1]
-    et = se3.translation_distance(T_ref[i], T_exec[j])
-    er = se3.rotation_angle(T_ref[i], T_exec[j])
-    n = len(T_ref)
-    cnt = np.bincount(i, minlength=n)
-    et_ref = np.bincount(i, weights=et, minlength=n) / cnt
-    er_ref = np.bincount(i, weights=er, minlength=n) / cnt
+    et_ref = per_reference(i, se3.translation_distance(T_ref[i], T_exec[j]))
+    if rotation_alignment == "rotation":
+        R_ref, R_exec = T_ref[:, :3, :3].reshape(n, 9), T_exec[:, :3, :3].reshape(len(T_exec), 9)
+        path = np.asarray(dtw_ndim.warping_path(R_ref.copy(), R_exec.copy(), use_c=True))
+        i, j = path[:, 0], path[:, 1]
+    er_ref = per_reference(i, se3.rotation_angle(T_ref[i], T_exec[j]))
     return float(et_ref.mean()), float(er_ref.mean()), float(et_ref.max())
 
 
@@ -347,7 +368,8 @@ def run_trajectory_trials(
             failed = TrialResult(servo, registration, speed, nan, nan, nan, dur, False, out.reason, out.detail)
             return failed, T_exec, res
         et, er, emax = dtw_errors(T_cam_reference, T_exec)
-        trial = TrialResult(servo, registration, speed, et, er, emax, dur, out.ok, out.reason, out.detail)
+        er_pos = dtw_errors(T_cam_reference, T_exec, rotation_alignment="position")[1]
+        trial = TrialResult(servo, registration, speed, et, er, emax, dur, out.ok, out.reason, out.detail, er_pos)
         return trial, T_exec, res
 
     try:
