@@ -42,6 +42,7 @@ def test_registration_poses_are_well_spread():
 def test_recovers_true_T_cam_base_within_vision_noise():
     noise_m = 0.5e-3
     cell, arm = _exact_cell(FakeCamera(noise_m=noise_m, noise_rad=2e-3, seed=3))
+    q_start = arm.state().q.copy()
     reg = register_robot(arm, cell, cell, "tool_A", n_poses=12, n_frames=5)
     truth = cell.T_cam_base["A"]
     # 60 averaged frames over a 0.1 m spread: the centroid is good to ~noise/sqrt(60), orientation to ~1 mrad.
@@ -49,7 +50,9 @@ def test_recovers_true_T_cam_base_within_vision_noise():
     assert se3.rotation_angle(reg.T_cam_base, truth) < 5e-3
     assert reg.fit.rms_translation_m < noise_m
     assert reg.skipped == (None,) * 12 and reg.n_rejected == 0
-    np.testing.assert_allclose(arm.state().T_base_ee, arm.model.fk(arm.q))  # returned to the start
+    np.testing.assert_allclose(arm.state().T_base_ee, arm.model.fk(arm.q))
+    cell.sleep_until(cell.now() + 2.0)
+    np.testing.assert_allclose(arm.state().q, q_start, atol=1e-9)  # returned to the starting joints
 
 
 def test_rejects_a_bad_pair_and_reports_skipped_poses():

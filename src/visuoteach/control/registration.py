@@ -263,7 +263,8 @@ def register_robot(
     orientation_lever_m : float
         Passed to :func:`~visuoteach.geometry.register_poses`.
     return_to_start : bool
-        Command the starting flange pose again at the end.
+        Move back to the starting joint positions at the end (a joint move: the flange pose alone could be
+        reached with the wrist flipped after the visited tilts, leaving joint 5 near its limit).
     **collect_kwargs
         ``settle_s``, ``n_frames``, ``max_wait_s``, ``max_jitter_m`` of :func:`collect_pose_pairs`.
 
@@ -277,13 +278,14 @@ def register_robot(
         Fewer than 4 pairs could be collected, or the robust fit keeps fewer than 3.
     """
     start = driver.state().T_base_ee
+    q_start = np.asarray(driver.state().q, dtype=float).copy()
     if T_base_tool_targets is None:
         T_base_tool_targets = registration_poses(
             start @ driver.T_ee_tool, n_poses, radius_m=radius_m, tilt_rad=tilt_rad, seed=seed
         )
     T_bt, T_ct, skipped = collect_pose_pairs(driver, clock, source, tool, T_base_tool_targets, **collect_kwargs)
     if return_to_start:
-        driver.command_flange(start)
+        driver.command_joints(q_start)
     if len(T_bt) < 4:
         reasons = {r: skipped.count(r) for r in set(skipped) if r is not None}
         raise DegenerateInputError(
