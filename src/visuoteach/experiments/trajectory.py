@@ -48,6 +48,7 @@ __all__ = [
     "TrialResult",
     "demonstrated_reference",
     "dtw_errors",
+    "measure_pose",
     "measured_filter_noise",
     "registration_prior",
     "run_trajectory_trials",
@@ -240,7 +241,30 @@ def dtw_errors(
     return float(et_ref.mean()), float(er_ref.mean()), float(et_ref.max())
 
 
-_MANDREL_WAIT_S = 2.0  # how long a trial waits for a tracked pose of the mandrel (s)
+def measure_pose(
+    session: Session, source: VisionSource, tool: str, n_frames: int = 10, timeout_s: float = 3.0
+) -> NDArray[np.float64]:
+    """A still tool's pose in the camera frame: the robust mean of its next ``n_frames`` tracked poses
+    (frames where the tracker lost it are skipped), shape (4, 4).
+
+    Raises
+    ------
+    InvalidInputError
+        If ``timeout_s`` of frames gave fewer than ``n_frames`` poses.
+    """
+    clock = session.clock
+    t_end = clock.now() + timeout_s
+    source.poll()  # what was captured before now
+    poses: list[NDArray[np.float64]] = []
+    while len(poses) < n_frames and clock.now() < t_end:
+        clock.sleep_until(clock.now() + 1.0 / 30.0)
+        poses.extend(p.T_cam_tool for p in source.poll() if p.tool == tool and p.ok)
+    if len(poses) < n_frames:
+        raise InvalidInputError(
+            f"trajectory: the {tool} is not tracked ({len(poses)} poses in {timeout_s:g} s, {n_frames} needed)"
+        )
+    return se3.mean(np.stack(poses[:n_frames]), robust=True)
+
 
 # Floors of the measured filter noise's diagonal (m^2, rad^2): (0.01 mm)^2 and (0.01 deg)^2, below vision's
 # jitter on a still tool (a few hundredths of a millimetre), so they only keep the filter's gain defined
@@ -301,20 +325,10 @@ def run_trajectory_trials(
     T_cam_mandrel_true = se3.inv(T_world_cam) @ cell.pose("mandrel")
     T_cam_reference = T_cam_mandrel_true @ T_mandrel_tool
 
-    def frame_mandrel() -> NDArray[np.float64]:
-        """The mandrel's latest tracked pose, waiting up to ``_MANDREL_WAIT_S`` of frames for one (the
-        tracker can take a few frames to find it again after arm C's registration moves)."""
-        clock = session.clock
-        t_end = clock.now() + _MANDREL_WAIT_S
-        pose = source.latest.get("mandrel")
-        while (pose is None or not pose.ok) and clock.now() < t_end:
-            clock.sleep_until(clock.now() + 1.0 / 30.0)
-            source.poll()
-            pose = source.latest.get("mandrel")
-        if pose is None or not pose.ok:
-            raise InvalidInputError(f"trajectory: the mandrel is not tracked (no pose for {_MANDREL_WAIT_S:g} s)")
-        return pose.T_cam_tool
-
+    # The task frame: the mandrel's pose, measured once while nothing hides it (arm C holds it still through
+    # Task 1). Re-read at each trial, it was hidden or half-hidden by driver A left at the slot or beside it
+    # (after an open-loop trial, 30 mm off), and a half-hidden prism's pose can be 20 mm off.
+    T_cam_mandrel = measure_pose(session, source, "mandrel")
     truth: list[NDArray[np.float64]] = []
     logging = [False]
     nan = float("nan")
@@ -349,11 +363,10 @@ def run_trajectory_trials(
             speed_times_s=np.array([0.0]),
             speed_ratio=np.array([speed]),
         )
-        frame_mandrel()  # tracked before the executor starts (it reads the frame at the primitive's start)
         truth.clear()
         logging[0] = True
         try:
-            res = ex.run(TaskReference((prim,)), frames={"mandrel": frame_mandrel})
+            res = ex.run(TaskReference((prim,)), frames={"mandrel": T_cam_mandrel})
         finally:
             logging[0] = False
         trace, out = res.traces[cfg.arm], res.outcomes[0]
@@ -373,12 +386,12 @@ def run_trajectory_trials(
         return trial, T_exec, res
 
     try:
-        return _trials(session, source, cfg, run, frame_mandrel, t_ref, T_mandrel_tool, T_cam_reference, progress)
+        return _trials(session, source, cfg, run, T_cam_mandrel, t_ref, T_mandrel_tool, T_cam_reference, progress)
     finally:
         cell.remove_hook(log_truth)
 
 
-def _trials(session, source, cfg, run, frame_mandrel, t_ref, T_mandrel_tool, T_cam_reference, progress):
+def _trials(session, source, cfg, run, T_cam_mandrel, t_ref, T_mandrel_tool, T_cam_reference, progress):
     def say(text: str) -> None:
         if progress is not None:
             progress(text)
@@ -396,7 +409,7 @@ def _trials(session, source, cfg, run, frame_mandrel, t_ref, T_mandrel_tool, T_c
     for registration in registrations:
         if registration == "task":
             say("registering in the task region")
-            _move_to(session, source, cfg, frame_mandrel() @ T_mandrel_tool[0])
+            _move_to(session, source, cfg, T_cam_mandrel @ T_mandrel_tool[0])
             register_robots(session, source, [cfg.arm], n_poses=cfg.registration_poses, seed=cfg.demo_seed + 17)
             session.clock.sleep_until(session.clock.now() + 1.0)
             source.poll()
@@ -418,8 +431,18 @@ def _trials(session, source, cfg, run, frame_mandrel, t_ref, T_mandrel_tool, T_c
 
 
 def _move_to(session: Session, source: VisionSource, cfg: TrajectoryConfig, T_cam_tool: NDArray[np.float64]) -> None:
-    """Bring the arm's tool to a camera-frame pose open loop (through the registration) and let it settle."""
+    """Bring the arm's tool to a camera-frame pose open loop (through the registration) and let it settle.
+
+    A joint move to the posture nearest the present one that puts the flange there (the robot's own
+    inverse kinematics seeded and pulled towards where it is), which becomes the posture the arm resolves
+    its redundancy towards (``rest_q``): the trials that follow start from it. (A flange command resolves
+    towards the home posture with joint 7 where it is; after the trials that can ask the wrist for a flip
+    past joint 5's limit.)
+    """
     robot = session.robots[cfg.arm]
-    robot.command_flange(se3.inv(session.T_cam_base(cfg.arm)) @ T_cam_tool @ se3.inv(robot.T_ee_tool))
+    T_base_ee = se3.inv(session.T_cam_base(cfg.arm)) @ T_cam_tool @ se3.inv(robot.T_ee_tool)
+    q = robot.inverse_kinematics(T_base_ee, robot.state().q)
+    robot.command_joints(q)
     wait_until_still(session, [cfg.arm])
+    robot.rest_q = q.copy()
     source.poll()
