@@ -12,10 +12,7 @@ tools:
   driver_a:
     dictionary: DICT_4X4_50
     prism: {faces: 5, marker_size_m: 0.010, quiet_zone_m: 0.001, ids: [0, 1, 2, 3, 4]}
-    # The prism is turned on the shaft (-24 deg) so that, as A approaches the stitch (its shaft across the
-    # cameras' view), the cameras see two faces at about 35-45 deg rather than one nearly head-on and the
-    # next at 60 deg: Task 1's tracked pose error falls from 0.5 mm / 0.42 deg to 0.34 mm / 0.14 deg.
-    T_tool_body: {translation: [0.0, 0.0, -0.060], rotvec: [0.0, 0.0, -0.42]}
+    T_tool_body: {translation: [0.0, 0.0, -0.060], rotvec: [0.0, 0.0, 0.0]}
     frames:
       # The drivers are mounted on their arms' flanges turned about the shaft so that, at the stitch's
       # start, joint 7 has room for the half turn each drives the needle by (A's insert, B's pull).
