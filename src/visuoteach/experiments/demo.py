@@ -295,6 +295,9 @@ def _summary(command, cfg: DemoConfig, session, rig, regs, traj: TrajectoryResul
     results["Task 1 servo rotation error"] = Result(
         traj.mean(True, "task", "rotation_error_rad") * deg, "deg", goal="<= 0.3 deg"
     )
+    results["Task 1 servo rotation error, on the positions' warp"] = Result(
+        traj.mean(True, "task", "rotation_error_position_aligned_rad") * deg, "deg"
+    )
     results["Task 1 open-loop error, task-region registration"] = Result(
         traj.mean(False, "task") * mm, "mm", paper=5.23, goal="about 5 mm"
     )
@@ -322,6 +325,8 @@ def _summary(command, cfg: DemoConfig, session, rig, regs, traj: TrajectoryResul
         },
         "trajectory": {
             "reference_duration_s": traj.reference_duration_s,
+            "servo_gain_per_s": cfg.trajectory.servo_gain,
+            "filter_noise": _noise_json(traj),
             "trials": [_trial_json(t) for t in traj.trials],
             "aborts": [
                 f"{'servo' if t.servo else 'open loop'} x{t.speed:g}: {t.reason}: {t.detail}" for t in traj.failures()
@@ -373,6 +378,19 @@ def _json_safe(x):
     return x
 
 
+def _noise_json(traj: TrajectoryResult) -> dict:
+    """The servo trials' filter noise: per-axis standard deviations of Q (per frame period) and R, in mm
+    and deg, or null for the paper's."""
+    fn = traj.filter_noise
+    out: dict = {"note": traj.filter_noise_note, "Q": None, "R": None, "period_s": None}
+    if fn is not None:
+        for name, M in (("Q", fn.Q), ("R", fn.R)):
+            d = np.sqrt(np.diag(M))
+            out[name] = {"std_position_mm": (d[:3] * 1e3).tolist(), "std_rotation_deg": np.degrees(d[3:]).tolist()}
+        out["period_s"] = fn.period_s
+    return out
+
+
 def _trial_json(t) -> dict:
     return {
         "servo": t.servo,
@@ -380,6 +398,11 @@ def _trial_json(t) -> dict:
         "speed": t.speed,
         "translation_error_mm": t.translation_error_m * 1e3 if np.isfinite(t.translation_error_m) else None,
         "rotation_error_deg": float(np.degrees(t.rotation_error_rad)) if np.isfinite(t.rotation_error_rad) else None,
+        "rotation_error_position_aligned_deg": (
+            float(np.degrees(t.rotation_error_position_aligned_rad))
+            if np.isfinite(t.rotation_error_position_aligned_rad)
+            else None
+        ),
         "max_translation_error_mm": t.max_translation_error_m * 1e3 if np.isfinite(t.max_translation_error_m) else None,
         "duration_s": t.duration_s,
         "ok": t.ok,
