@@ -696,6 +696,7 @@ def run_stitches(
     from visuoteach.control.executor import Executor
     from visuoteach.control.reference import TaskReference
     from visuoteach.control.taskref import task_reference
+    from visuoteach.experiments.trajectory import measure_pose
     from visuoteach.sim.robot import present_slot_pair
 
     cfg = config or SewingConfig()
@@ -774,12 +775,21 @@ def run_stitches(
             cell.attach_needle("driver_a", T_grasp)
             # A shows the needle to the cameras, away from the mandrel, and comes back to its start.
             grasp_a, grasp_source = _show_needle_by_robot(session, tap, source, q_home["A"], needle)
-
-            def frame_slot(pair=pair):
-                pose = source.latest.get("mandrel")
-                if pose is None or not pose.ok:
-                    raise InvalidInputError("sewing: the mandrel is not tracked")
-                return pose.T_cam_tool @ design.T_mandrel_stitch(pair) @ T_ms0_inv
+            # The task frame: the mandrel's pose measured once, now, while arm C holds it still through the
+            # stitch (the robust mean of 10 tracked frames). Read afresh at each primitive's start it was
+            # the pose of a single frame, and at some starts a driver beside the slot hid the mandrel.
+            try:
+                T_cam_mandrel = measure_pose(session, source, "mandrel", timeout_s=2.0)
+            except InvalidInputError as exc:
+                failed = StitchOutcome(
+                    i, pair, False, "tracking lost", str(exc), "measuring the mandrel", float("nan"), (),
+                    {"stitch": [cfg.seed, i]}, (slip, tilt), grasp_source, None, {},
+                )  # fmt: skip
+                outcomes.append(failed)
+                if on_stitch is not None:
+                    on_stitch(failed, [], [])
+                continue
+            T_cam_slot = T_cam_mandrel @ design.T_mandrel_stitch(pair) @ T_ms0_inv
 
             ex = Executor(
                 {a: session.robots[a] for a in ("A", "B")},
@@ -799,7 +809,7 @@ def run_stitches(
             jaw_state = {"A": "closed", "B": "open"}  # as the stitch starts: A holds the needle
             jaws: tuple = ()
             for prim in reference.primitives:
-                res = ex.run(TaskReference((prim,)), frames={"mandrel": frame_slot}, grasps=grasps)
+                res = ex.run(TaskReference((prim,)), frames={"mandrel": T_cam_slot}, grasps=grasps)
                 out, jaws = res.outcomes[0], res.jaw_events
                 prim_out.append(out)
                 results.append(res)

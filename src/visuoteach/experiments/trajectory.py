@@ -261,7 +261,7 @@ def measure_pose(
         poses.extend(p.T_cam_tool for p in source.poll() if p.tool == tool and p.ok)
     if len(poses) < n_frames:
         raise InvalidInputError(
-            f"trajectory: the {tool} is not tracked ({len(poses)} poses in {timeout_s:g} s, {n_frames} needed)"
+            f"vision: the {tool} is not tracked ({len(poses)} poses in {timeout_s:g} s, {n_frames} needed)"
         )
     return se3.mean(np.stack(poses[:n_frames]), robust=True)
 
