@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from sim_demos import ground_truth_demos
 from visuoteach.errors import InvalidInputError
 from visuoteach.learn.schedule import SpeedThresholds, sampling_ratio, speed_schedule, spread
 
@@ -68,25 +69,9 @@ def test_schedule_learnt_from_the_simulated_person_speeds_up_free_moves_and_slow
     # vary by centimetres (fast, 0.5), where the needle is in the mandrel by a fraction of a millimetre
     # (slow, 2): in primitive 1 (A's approach, then the insert) and primitive 3 (B's pull-through, then
     # the free hands' moves to the handover).
-    from visuoteach.demo.demonstration import Demonstration
     from visuoteach.learn.task import fit_task
-    from visuoteach.sim import demonstrate
-    from visuoteach.sim.layout import T_WORLD_MANDREL
-    from visuoteach.vision.sewing import load_sewing_objects
 
-    design, needle = load_sewing_objects()
-    demos = []
-    for k in range(5):
-        d = demonstrate(design, needle, 1, T_WORLD_MANDREL, seed=k, pairs=[0])
-        idx = np.arange(0, len(d.times), round(1.0 / (30.0 * (d.times[1] - d.times[0]))))
-        t, bodies, tools = d.times[idx], d.bodies(), ("driver_a", "driver_b", "mandrel")
-        meta = {
-            "task": "sewing", "tools": list(tools), "initial_states": dict(d.initial_states),
-            "initial_holder": d.initial_holder, "object": "needle", "task_frame": "mandrel",
-            "grasps": [{"t": float(t[0]), "tool": "driver_a", "T_tool_object": d.T_tool_needle_a[0]}],
-        }  # fmt: skip
-        demos.append(Demonstration({b: t for b in tools}, {b: bodies[b][idx] for b in tools}, d.events, meta))
-    model = fit_task(demos)
+    model = fit_task(ground_truth_demos(5))
     for k in (0, 2):
         ratio = model.primitives[k].schedule.ratio
         assert np.mean(ratio == 0.5) > 0.1, k

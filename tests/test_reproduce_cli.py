@@ -17,9 +17,9 @@ import sys
 import numpy as np
 import pytest
 
+from sim_demos import ground_truth_demos
 from visuoteach.cli import main
 from visuoteach.cli.reproduce import EXIT_FAILED, EXIT_OK, exit_code
-from visuoteach.demo.demonstration import Demonstration
 from visuoteach.experiments.reproduction_log import TRUTH_BODIES
 from visuoteach.experiments.reproduction_read import read_reproduction
 from visuoteach.geometry import se3
@@ -28,34 +28,10 @@ from visuoteach.learn.task import fit_task
 SMALL = ["--camera-rate", "10", "--calib-views", "6", "--register-poses", "6", "--settle-s", "0.6", "--seed", "3"]
 
 
-def _ground_truth_demos(n: int, rate_hz: float = 30.0) -> list[Demonstration]:
-    """Demonstrations of stitch 0 as the simulated person does them, sampled at the camera rate, without
-    vision (world frame as the camera frame; the model is learnt relative to the mandrel)."""
-    from visuoteach.sim import demonstrate
-    from visuoteach.sim.layout import T_WORLD_MANDREL
-    from visuoteach.vision.sewing import load_sewing_objects
-
-    design, needle = load_sewing_objects()
-    demos = []
-    for k in range(n):
-        d = demonstrate(design, needle, 1, T_WORLD_MANDREL, seed=k, pairs=[0])
-        idx = np.arange(0, len(d.times), round(1.0 / (rate_hz * (d.times[1] - d.times[0]))))
-        t, bodies, tools = d.times[idx], d.bodies(), ("driver_a", "driver_b", "mandrel")
-        meta = {
-            "task": "sewing", "tools": list(tools), "initial_states": dict(d.initial_states),
-            "initial_holder": d.initial_holder, "object": "needle", "task_frame": "mandrel",
-            "grasps": [{"t": float(t[0]), "tool": "driver_a", "T_tool_object": d.T_tool_needle_a[0]}],
-        }  # fmt: skip
-        demos.append(
-            Demonstration({b: t for b in tools}, {b: bodies[b][idx] for b in tools}, d.events, meta, f"sim[{k}]")
-        )
-    return demos
-
-
 @pytest.fixture(scope="module")
 def model_file(tmp_path_factory):
     path = tmp_path_factory.mktemp("model") / "task.json"
-    fit_task(_ground_truth_demos(3), k_values=range(1, 3)).save(path)
+    fit_task(ground_truth_demos(3), k_values=range(1, 3)).save(path)
     return path
 
 
