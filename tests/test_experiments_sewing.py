@@ -182,3 +182,45 @@ def test_summary_and_figures(one_stitch, learnt, tmp_path):
     assert len(summary["per_stitch"]) == 1 and len(summary["demonstrations"]) == len(recs) == 3
     for p in plot_results(one_stitch, one_stitch, tmp_path):
         assert (tmp_path / p.split("/")[-1]).stat().st_size > 1000
+
+
+def _noisy(rng, T, sigma_m, sigma_rad):
+    return se3.from_rotvec(rng.normal(0, sigma_rad, 3), rng.normal(0, sigma_m, 3)) @ T
+
+
+def test_the_handover_grasp_is_averaged_over_the_frames_both_jaws_held_the_needle():
+    from types import SimpleNamespace
+
+    from visuoteach.control.executor import ExecutionResult, Measurements
+    from visuoteach.experiments.sewing import _handover_grasps
+
+    rng = np.random.default_rng(3)
+    G_a = se3.from_rotvec([0.0, 0.0, 0.3], [0.004, 0.0, 0.0])  # T_A_needle
+    G_b = se3.from_rotvec([np.pi, 0.0, 2.8], [0.004, 0.001, 0.0])  # T_B_needle, the truth
+    t = np.arange(0.0, 2.0, 1.0 / 30.0)
+    t_close = 1.0
+    T_cam_a = np.stack([se3.from_rotvec([0.0, 0.1 * k, 0.2], [0.1, 0.0, 0.3]) for k in t])
+    # B is elsewhere before it closes on the needle, then rigidly with A through it.
+    T_cam_b = np.stack(
+        [Ta @ G_a @ se3.inv(G_b) if k >= t_close else se3.make(None, [0.0, 0.05, 0.3]) for Ta, k in zip(T_cam_a, t)]
+    )
+    meas_a = np.stack([_noisy(rng, T, 3e-4, np.radians(0.3)) for T in T_cam_a])
+    meas_b = np.stack([_noisy(rng, T, 3e-4, np.radians(0.3)) for T in T_cam_b])
+    res = ExecutionResult((), {}, (), {"A": Measurements(t, meas_a, T_cam_a), "B": Measurements(t, meas_b, T_cam_b)})
+    prim = SimpleNamespace(tracks=(SimpleNamespace(robot="B", jaw_start="closed", jaw_end=None),))
+    jaws = {"A": "closed", "B": "open"}
+    out = _handover_grasps(prim, res, [(t_close - 0.1, "B", "closed")], None, {"A": G_a}, jaws, 0.1, 2.0)
+    assert jaws == {"A": "closed", "B": "closed"}
+    assert set(out) == {"A", "B"} and np.array_equal(out["A"], G_a)
+    tip = np.array([-0.004, 0.0, 0.0])
+    err = np.linalg.norm(se3.transform_points(out["B"], tip) - se3.transform_points(G_b, tip))
+    # One frame's grasp errs by the two tools' errors (about 0.5 mm here); 27 frames average them down.
+    single = [
+        np.linalg.norm(se3.transform_points(se3.inv(mb) @ ma @ G_a, tip) - se3.transform_points(G_b, tip))
+        for ma, mb in zip(meas_a[t >= t_close], meas_b[t >= t_close])
+    ]
+    assert err < 0.35 * np.median(single)
+    # A primitive that leaves only one jaw closed keeps the grasps as they were.
+    prim_open = SimpleNamespace(tracks=(SimpleNamespace(robot="A", jaw_start="open", jaw_end=None),))
+    kept = _handover_grasps(prim_open, res, [], None, out, {"A": "closed", "B": "closed"}, 0.1, 2.0)
+    assert kept is out
