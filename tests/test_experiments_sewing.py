@@ -202,7 +202,10 @@ def test_the_handover_grasp_is_averaged_over_the_frames_both_jaws_held_the_needl
     T_cam_a = np.stack([se3.from_rotvec([0.0, 0.1 * k, 0.2], [0.1, 0.0, 0.3]) for k in t])
     # B is elsewhere before it closes on the needle, then rigidly with A through it.
     T_cam_b = np.stack(
-        [Ta @ G_a @ se3.inv(G_b) if k >= t_close else se3.make(None, [0.0, 0.05, 0.3]) for Ta, k in zip(T_cam_a, t)]
+        [
+            Ta @ G_a @ se3.inv(G_b) if k >= t_close else se3.make(None, [0.0, 0.05, 0.3])
+            for Ta, k in zip(T_cam_a, t, strict=True)
+        ]
     )
     meas_a = np.stack([_noisy(rng, T, 3e-4, np.radians(0.3)) for T in T_cam_a])
     meas_b = np.stack([_noisy(rng, T, 3e-4, np.radians(0.3)) for T in T_cam_b])
@@ -217,7 +220,7 @@ def test_the_handover_grasp_is_averaged_over_the_frames_both_jaws_held_the_needl
     # One frame's grasp errs by the two tools' errors (about 0.5 mm here); 27 frames average them down.
     single = [
         np.linalg.norm(se3.transform_points(se3.inv(mb) @ ma @ G_a, tip) - se3.transform_points(G_b, tip))
-        for ma, mb in zip(meas_a[t >= t_close], meas_b[t >= t_close])
+        for ma, mb in zip(meas_a[t >= t_close], meas_b[t >= t_close], strict=True)
     ]
     assert err < 0.35 * np.median(single)
     # A primitive that leaves only one jaw closed keeps the grasps as they were.
