@@ -310,7 +310,7 @@ def needle_sim(n: int, seed: int = 0) -> None:
             s.cell.set_jaw("driver_a", True)
             s.cell.attach_needle("driver_a", T_true)
             shown = sw._fresh_poses(s, tap, source, "driver_a")
-            g, why, _ = sw._detect_grasp(s.rig, shown, "driver_a", spec)
+            g, why, _ = sw._detect_grasp(s.rig, shown, "driver_a", spec, s.tools["driver_a"])
             found_b += why == "vision"
             before.append(_grasp_errors(g, T_true, spec))
             nominal.append(_grasp_errors(spec.T_tool_needle(), T_true, spec))

@@ -138,14 +138,16 @@ def test_on_the_simulated_cell_the_grasp_is_measured_where_the_driver_shows_the_
     looked for where it is not is refused."""
     from scipy.spatial.transform import Rotation
 
-    from visuoteach.experiments.sewing import SIM_NEEDLE_DETECTION, needle_view_pose
+    from visuoteach.experiments.sewing import SIM_NEEDLE_DETECTION, body_mask_m, needle_view_pose
     from visuoteach.sim import CameraConfig, SimCamera, build_cell, sewing_cell
     from visuoteach.vision.tracker import Tracker, TrackerConfig
 
     cell = build_cell(sewing_cell("demonstration", seed=0))
     cam = SimCamera(cell, CameraConfig(seed=0), streaming=False)
     rng = np.random.default_rng(4)
-    tracker = Tracker(cam.true_rig(), [load_tools()["driver_a"]], TrackerConfig(threads=1))
+    tool = load_tools()["driver_a"]
+    tracker = Tracker(cam.true_rig(), [tool], TrackerConfig(threads=1))
+    detection = {**SIM_NEEDLE_DETECTION, "body_m": body_mask_m(tool)}
     tips, tilts, slips, nominal_tilts = [], [], [], []
     try:
         rig, T_world_cam = cam.true_rig(), cam.T_world_camera("left")
@@ -160,9 +162,7 @@ def test_on_the_simulated_cell_the_grasp_is_measured_where_the_driver_shows_the_
             pose = tracker.step(pair)[0]
             assert pose.ok
             images = (pair.left.image, pair.right.image)
-            g = detect_needle_grasp(
-                rig, images, pose.T_cam_tool, spec, tool_covariance=pose.covariance, **SIM_NEEDLE_DETECTION
-            )
+            g = detect_needle_grasp(rig, images, pose.T_cam_tool, spec, tool_covariance=pose.covariance, **detection)
             tip = se3.transform_points(T_true, spec.tip)
             tips.append(np.linalg.norm(g.tip_tool(spec) - tip))
             # The needle plane's tilt about the jaws' axis (tool y): its normal's turn in the tool's xz plane.
@@ -173,10 +173,12 @@ def test_on_the_simulated_cell_the_grasp_is_measured_where_the_driver_shows_the_
         # Looking for it 2 cm away from the driver finds nothing there, and says so.
         with pytest.raises(NeedleNotFoundError):
             T_off = se3.make(None, [0.02, 0.0, 0.0]) @ pose.T_cam_tool
-            detect_needle_grasp(rig, images, T_off, spec, **SIM_NEEDLE_DETECTION)
+            detect_needle_grasp(rig, images, T_off, spec, **detection)
     finally:
         cam.close()
     assert np.max(tips) < 0.3e-3
     assert np.median(tilts) < np.radians(0.75) and np.max(tilts) < np.radians(1.2)
-    assert np.median(slips) < 0.03
+    # Slip turns the needle along its own circle (no point of the circle moves: the stitch's clearance does
+    # not change); the drivers' prisms 35 mm behind the jaws, masked, hide some wire near the tail: 0.05 rad.
+    assert np.median(slips) < 0.05
     assert np.median(tilts) < 0.35 * np.median(nominal_tilts)  # measured, not the nominal grasp

@@ -247,6 +247,23 @@ def _record_one(session: Session, source: VisionSource, demo, T_cam_world, path:
 SIM_NEEDLE_DETECTION = {"jaws_m": (0.0018, 0.012), "grow_threshold": 0.15}
 
 
+def body_mask_m(tool, margin_m: float = 0.0) -> tuple[float, float, float] | None:
+    """``(radius, near, far)`` (m) of a driver's marker prism about its axis behind the tool origin, for
+    :func:`~visuoteach.vision.needle.detect_needle_grasp`'s ``body_m``: the prism's circumradius and extent
+    along ``-z`` from its :class:`~visuoteach.vision.tools.ToolBody`, ``margin_m`` around (the mask adds
+    2 px; 1 mm more hid wire near the tail: slip error median 0.038 rad against 0.024, 8 grasps). None for
+    a tool without a prism on its axis."""
+    prism = tool.prism
+    if prism is None:
+        return None
+    centre = -float(tool.T_tool_body[2, 3])
+    if centre <= 0.0 or np.linalg.norm(tool.T_tool_body[:2, 3]) > 1e-6:
+        return None
+    r = prism.apothem_m / np.cos(np.pi / prism.faces) + margin_m
+    half = 0.5 * prism.length_m + margin_m
+    return (float(r), max(centre - half, 0.0), centre + half)
+
+
 def needle_view_pose(
     rig: StereoRig,
     distance_m: float = 0.14,
@@ -311,11 +328,12 @@ def _show_needle_by_hand(
                 shown = (frame, got)
     for name in start:
         cell.stop(name)
-    return _detect_grasp(rig, shown, "driver_a", cell.needle)
+    return _detect_grasp(rig, shown, "driver_a", cell.needle, session.tools["driver_a"])
 
 
-def _detect_grasp(rig: StereoRig, first_frame, tool: str, needle) -> tuple[NDArray[np.float64], str, float]:
-    """``(T_tool_needle, source, residual_px)``: vision's grasp on the frame, or the nominal one."""
+def _detect_grasp(rig: StereoRig, first_frame, tool: str, needle, body=None) -> tuple[NDArray[np.float64], str, float]:
+    """``(T_tool_needle, source, residual_px)``: vision's grasp on the frame, or the nominal one. ``body``:
+    the tool's :class:`~visuoteach.vision.tools.ToolBody`, whose prism is masked (:func:`body_mask_m`)."""
     if first_frame is None:
         return needle.T_tool_needle(), "nominal (no frame)", float("nan")
     frame, got = first_frame
@@ -329,6 +347,7 @@ def _detect_grasp(rig: StereoRig, first_frame, tool: str, needle) -> tuple[NDArr
             pose.T_cam_tool,
             needle,
             tool_covariance=pose.covariance,
+            body_m=None if body is None else body_mask_m(body),
             **SIM_NEEDLE_DETECTION,
         )
     except NeedleNotFoundError as exc:
@@ -661,7 +680,7 @@ def _show_needle_by_robot(
                 break
             _go_home(session, "A", q)
             shown = _fresh_poses(session, tap, source, "driver_a")
-        grasp, why, _ = _detect_grasp(rig, shown, "driver_a", needle)
+        grasp, why, _ = _detect_grasp(rig, shown, "driver_a", needle, session.tools["driver_a"])
     finally:
         _go_home(session, "A", q_back)
         _go_home(session, "A", q_start)

@@ -125,6 +125,11 @@ def segment_needle(
         Fraction of the band's strongest response a pixel needs: the wire's flanks and faint clutter
         fall below it (0.45 measured best on renders, against 0.25 and 0.35: tip error p95 0.41 mm
         against 0.66 and 0.50 on 30 of the benchmark's grasps).
+    body_m : (float, float, float), optional
+        ``(radius, near, far)`` (m): the marker body about the driver's axis from ``near`` to ``far`` behind
+        the tool origin, left out like the jaws. Where the body sits close behind the jaws its faces' edges
+        appear beside the needle in views from behind the shaft (the simulated drivers' prisms 35 mm back:
+        16-20 % of the needle pixels were left off the arc without it, and every grasp was refused).
     grow_threshold : float, optional
         Hysteresis: also keep the pixels above this fraction of the band's strongest response (and half
         ``threshold_sigmas``) that are 8-connected to a kept one. A wire's ridge response fades over its
@@ -183,14 +188,21 @@ def _arc_band(rig: StereoRig, v: int, T_cam_needle_list, needle: NeedleSpec, wid
 
 
 def _jaws_mask(
-    rig: StereoRig, v: int, T_cam_tool: NDArray[np.float64], radius_m: float, length_m: float, margin_px: float
+    rig: StereoRig,
+    v: int,
+    T_cam_tool: NDArray[np.float64],
+    radius_m: float,
+    length_m: float,
+    margin_px: float,
+    near_m: float = 0.0,
 ) -> NDArray[np.bool_]:
-    """Pixels within ``radius_m`` (and ``margin_px``) of the driver's axis from its origin back ``length_m``
-    along its ``-z``: the jaws and the shaft's end, whose edges a ridge filter takes for wire."""
+    """Pixels within ``radius_m`` (and ``margin_px``) of the driver's axis from ``near_m`` to ``length_m``
+    behind its origin (along its ``-z``): the jaws and the shaft's end, whose edges a ridge filter takes for
+    wire, or the marker body's faces."""
     cam = (rig.left, rig.right)[v]
     T = (np.eye(4), rig.T_right_left)[v] @ T_cam_tool
     w, h = cam.image_size
-    axis = se3.transform_points(T, np.column_stack([np.zeros((12, 2)), np.linspace(0.0, -length_m, 12)]))
+    axis = se3.transform_points(T, np.column_stack([np.zeros((12, 2)), np.linspace(-near_m, -length_m, 12)]))
     mask = np.zeros((h, w), np.uint8)
     if np.any(axis[:, 2] <= 1e-3):
         return mask > 0
@@ -219,6 +231,7 @@ def detect_needle_grasp(
     min_inlier_share: float = 0.9,
     tool_covariance: NDArray[np.float64] | None = None,
     jaws_m: tuple[float, float] | None = None,
+    body_m: tuple[float, float, float] | None = None,
     grow_threshold: float | None = None,
 ) -> NeedleGrasp:
     """Measure ``T_tool_needle`` from a stereo pair and the holding tool's pose.
@@ -328,6 +341,10 @@ def detect_needle_grasp(
         hidden = None
         if jaws_m is not None:
             hidden = _jaws_mask(rig, v, T_cam_tool, jaws_m[0], jaws_m[1], 2.0)
+        if body_m is not None:
+            body = _jaws_mask(rig, v, T_cam_tool, body_m[0], body_m[2], 2.0, near_m=body_m[1])
+            hidden = body if hidden is None else hidden | body
+        if hidden is not None:
             band &= ~hidden
         p, s = segment_needle(grays[v], band, sigma_px=sigma_px, polarity=polarity, grow_threshold=grow_threshold)
         if len(p) < min_pixels:
