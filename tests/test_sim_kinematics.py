@@ -68,3 +68,34 @@ def test_as_built_error_has_the_configured_size_and_is_seeded():
     other = as_built(t, np.random.default_rng(6), 0.005, q_ref, TOOL)
     assert not np.allclose(other.d, truth.d)
     assert as_built(t, np.random.default_rng(5), 0.0, q_ref, TOOL) is t
+
+
+@pytest.mark.parametrize("kind", ["iiwa14", "lwr4+"])
+def test_scalar_chain_equals_the_link_products(kind):
+    """frames/fk/jacobian (scalar arithmetic) against the product of the 4x4 link transforms, on an as-built
+    table (every DH parameter non-zero) and random joint vectors: equal to round-off."""
+    rng = np.random.default_rng(11)
+    t = dh_table(kind).perturbed(rng, 2e-3, 1e-3)
+    for _ in range(50):
+        q = rng.uniform(-3.0, 3.0, 7)
+        F = [np.eye(4)]
+        for i in range(7):
+            F.append(F[-1] @ t.link_transform(i, q[i]))
+        F = np.stack(F)
+        np.testing.assert_allclose(t.frames(q), F, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(t.fk(q), F[-1], rtol=0, atol=1e-12)
+        T, J = t.jacobian(q)
+        np.testing.assert_allclose(T, F[-1], rtol=0, atol=1e-12)
+        z, p = F[:-1, :3, 2], F[:-1, :3, 3]
+        J_ref = np.vstack([np.cross(z, F[-1, :3, 3] - p).T, z.T])
+        np.testing.assert_allclose(J, J_ref, rtol=0, atol=1e-12)
+
+
+def test_ik_converges_from_a_half_turn_away():
+    """A target rotated by nearly pi about the flange axis goes through the log map's half-turn branch."""
+    t = dh_table("iiwa14")
+    q = np.array([0.2, 0.6, 0.0, -1.5, 0.0, 0.9, 0.0])
+    target = t.fk(q) @ se3.from_rotvec([0.0, 0.0, np.pi - 1e-4])
+    res = solve_ik(t, target, q)
+    assert res.ok(1e-6, 1e-5)
+    np.testing.assert_allclose(t.fk(res.q), target, atol=1e-5)

@@ -16,7 +16,9 @@ residual so callers can reject an unreachable target instead of silently stoppin
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -70,40 +72,66 @@ class DHTable:
         """The part of link ``i`` after the joint rotation: ``Rz(theta) Tz(d) Tx(a) Rx(alpha)``."""
         return _dh(self.theta[i], self.d[i], self.a[i], self.alpha[i])
 
+    @cached_property
+    def _constants(self) -> tuple[tuple[float, ...], ...]:
+        """``theta, d, a, cos(alpha), sin(alpha)`` as Python floats: the chain below runs on scalars."""
+        return (
+            tuple(self.theta.tolist()),
+            tuple(self.d.tolist()),
+            tuple(self.a.tolist()),
+            tuple(np.cos(self.alpha).tolist()),
+            tuple(np.sin(self.alpha).tolist()),
+        )
+
+    def _chain(self, q: NDArray[np.float64]) -> tuple[list[tuple[float, ...]], list[tuple[float, float, float]]]:
+        """The running product of the link transforms in scalar arithmetic.
+
+        Returns, per frame 0..7, the rotation as the row-major 9-tuple and the origin. A 7-link chain of
+        4x4 products is some 60 numpy calls of a few elements each, which cost far more in call overhead
+        than the 400 flops themselves; Python floats do them at a third of the time (benchmarks/kinematics.py).
+        Equal to the matrix products to round-off (tests/test_sim_kinematics.py).
+        """
+        theta, d, a, ca, sa = self._constants
+        # The base frame: identity.
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
+        px = py = pz = 0.0
+        rots = [(r00, r01, r02, r10, r11, r12, r20, r21, r22)]
+        origins = [(px, py, pz)]
+        for i, qi in enumerate(q.tolist() if isinstance(q, np.ndarray) else q):
+            th = theta[i] + qi
+            ct, st, c, s = math.cos(th), math.sin(th), ca[i], sa[i]
+            # Columns of R @ Rz(th): u = x', v = the turned y; then Rx(alpha) mixes v with z.
+            u0, u1, u2 = r00 * ct + r01 * st, r10 * ct + r11 * st, r20 * ct + r21 * st
+            v0, v1, v2 = r01 * ct - r00 * st, r11 * ct - r10 * st, r21 * ct - r20 * st
+            ai, di = a[i], d[i]
+            px, py, pz = px + ai * u0 + di * r02, py + ai * u1 + di * r12, pz + ai * u2 + di * r22
+            r00, r10, r20, r01, r11, r21, r02, r12, r22 = (
+                u0, u1, u2,
+                c * v0 + s * r02, c * v1 + s * r12, c * v2 + s * r22,
+                c * r02 - s * v0, c * r12 - s * v1, c * r22 - s * v2,
+            )  # fmt: skip
+            rots.append((r00, r01, r02, r10, r11, r12, r20, r21, r22))
+            origins.append((px, py, pz))
+        return rots, origins
+
     def frames(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
         """Poses of frames 0..7 in the base frame for joint positions ``q``, shape (8, 4, 4)."""
-        th = self.theta + np.asarray(q, dtype=float)
-        ct, st = np.cos(th), np.sin(th)
-        ca, sa = np.cos(self.alpha), np.sin(self.alpha)
-        n = self.n_joints
-        # All the link transforms at once (the solver's inner loop), then their running product.
-        L = np.zeros((n, 4, 4))
-        L[:, 0, 0], L[:, 0, 1], L[:, 0, 2], L[:, 0, 3] = ct, -st * ca, st * sa, self.a * ct
-        L[:, 1, 0], L[:, 1, 1], L[:, 1, 2], L[:, 1, 3] = st, ct * ca, -ct * sa, self.a * st
-        L[:, 2, 1], L[:, 2, 2], L[:, 2, 3] = sa, ca, self.d
-        L[:, 3, 3] = 1.0
-        out = np.empty((n + 1, 4, 4))
-        out[0] = np.eye(4)
-        for i in range(n):
-            np.matmul(out[i], L[i], out=out[i + 1])
+        rots, origins = self._chain(np.asarray(q, dtype=float))
+        out = np.zeros((len(rots), 4, 4))
+        out[:, :3, :3] = np.array(rots).reshape(-1, 3, 3)
+        out[:, :3, 3] = origins
+        out[:, 3, 3] = 1.0
         return out
 
     def fk(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
         """Flange pose ``T_base_ee`` for joint positions ``q`` (rad), shape (4, 4)."""
-        return self.frames(q)[-1]
+        rots, origins = self._chain(np.asarray(q, dtype=float))
+        return _pose(rots[-1], origins[-1])
 
     def jacobian(self, q: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Flange pose and geometric Jacobian in the base frame ``[v; omega]``, shapes (4, 4), (6, 7)."""
-        F = self.frames(q)
-        z = F[:-1, :3, 2]
-        r = F[-1, :3, 3] - F[:-1, :3, 3]
-        J = np.empty((6, self.n_joints))
-        # z x r, written out (np.cross costs more than the rest of the step).
-        J[0] = z[:, 1] * r[:, 2] - z[:, 2] * r[:, 1]
-        J[1] = z[:, 2] * r[:, 0] - z[:, 0] * r[:, 2]
-        J[2] = z[:, 0] * r[:, 1] - z[:, 1] * r[:, 0]
-        J[3:] = z.T
-        return F[-1], J
+        rots, origins = self._chain(np.asarray(q, dtype=float))
+        return _pose(rots[-1], origins[-1]), _jacobian(rots, origins)
 
     def within_limits(self, q: NDArray[np.float64], margin_rad: float = 0.0) -> NDArray[np.bool_]:
         """Whether each joint of ``q`` lies within its limits shrunk by ``margin_rad``, shape (7,)."""
@@ -134,6 +162,29 @@ class DHTable:
             theta=self.theta + s * (other.theta - self.theta),
             alpha=self.alpha + s * (other.alpha - self.alpha),
         )
+
+
+def _pose(R: tuple[float, ...], p: tuple[float, float, float]) -> NDArray[np.float64]:
+    """A 4x4 pose from a row-major rotation 9-tuple and an origin."""
+    return np.array(
+        [[R[0], R[1], R[2], p[0]], [R[3], R[4], R[5], p[1]], [R[6], R[7], R[8], p[2]], [0.0, 0.0, 0.0, 1.0]]
+    )
+
+
+def _jacobian(rots: list[tuple[float, ...]], origins: list[tuple[float, float, float]]) -> NDArray[np.float64]:
+    """Geometric Jacobian ``[z_i x (p_ee - p_i); z_i]`` of joints 1..n from the chain's frames, shape (6, n)."""
+    ex, ey, ez = origins[-1]
+    rows: list[list[float]] = [[], [], [], [], [], []]
+    for R, (ox, oy, oz) in zip(rots[:-1], origins[:-1], strict=True):
+        zx, zy, zz = R[2], R[5], R[8]
+        rx, ry, rz = ex - ox, ey - oy, ez - oz
+        rows[0].append(zy * rz - zz * ry)
+        rows[1].append(zz * rx - zx * rz)
+        rows[2].append(zx * ry - zy * rx)
+        rows[3].append(zx)
+        rows[4].append(zy)
+        rows[5].append(zz)
+    return np.array(rows)
 
 
 def _dh(theta: float, d: float, a: float, alpha: float) -> NDArray[np.float64]:
@@ -244,23 +295,36 @@ def solve_ik(
     """
     q = np.asarray(q0, dtype=float).copy()
     q_seed = q.copy() if q_rest is None else np.asarray(q_rest, dtype=float)
-    R_t, p_t = T_base_ee[:3, :3], T_base_ee[:3, 3]
-    lam2 = damping**2
-    best = (np.inf, q.copy(), np.inf, np.inf)
+    (t00, t01, t02, tx), (t10, t11, t12, ty), (t20, t21, t22, tz) = np.asarray(T_base_ee, dtype=float)[:3].tolist()
+    damped = damping**2 * np.eye(6)
+    regularised = 1e-9 * np.eye(6)
+    best = (math.inf, q.copy(), math.inf, math.inf)
     it = 0
     for it in range(1, max_iter + 1):  # noqa: B007  (the count is reported)
-        T, J = table.jacobian(q)
-        e_p = p_t - T[:3, 3]
-        e_r = _rotvec(R_t @ T[:3, :3].T)
-        ep, er = float(np.linalg.norm(e_p)), float(np.linalg.norm(e_r))
+        # The error in scalars (the chain's flange pose against the target), numpy only for the solve.
+        rots, origins = table._chain(q)
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = rots[-1]
+        px, py, pz = origins[-1]
+        e_px, e_py, e_pz = tx - px, ty - py, tz - pz
+        # R_t @ R^T, row-major.
+        e_r = _rotvec(
+            (
+                t00 * r00 + t01 * r01 + t02 * r02, t00 * r10 + t01 * r11 + t02 * r12, t00 * r20 + t01 * r21 + t02 * r22,
+                t10 * r00 + t11 * r01 + t12 * r02, t10 * r10 + t11 * r11 + t12 * r12, t10 * r20 + t11 * r21 + t12 * r22,
+                t20 * r00 + t21 * r01 + t22 * r02, t20 * r10 + t21 * r11 + t22 * r12, t20 * r20 + t21 * r21 + t22 * r22,
+            )
+        )  # fmt: skip
+        ep = math.sqrt(e_px * e_px + e_py * e_py + e_pz * e_pz)
+        er = math.sqrt(e_r[0] * e_r[0] + e_r[1] * e_r[1] + e_r[2] * e_r[2])
         score = ep + 0.1 * er
         if score < best[0]:
             best = (score, q.copy(), ep, er)
         if ep < tol_m and er < tol_rad:
             break
-        e = np.concatenate([np.clip(e_p, -0.1, 0.1), np.clip(e_r, -0.5, 0.5)])
+        J = _jacobian(rots, origins)
+        e = np.array([_clip(e_px, 0.1), _clip(e_py, 0.1), _clip(e_pz, 0.1), *(_clip(w, 0.5) for w in e_r)])
         JJt = J @ J.T
-        y = np.linalg.solve(JJt + lam2 * np.eye(6), e)
+        y = np.linalg.solve(JJt + damped, e)
         dq = J.T @ y
         # Null-space projector of the (undamped) Jacobian: pull towards the rest posture without moving
         # the flange.
@@ -269,7 +333,7 @@ def solve_ik(
         # over many commands instead of jumping at the first one (which the joint servo's speed limits would
         # turn into a fast tool motion).
         pull = q_seed - q
-        ns = nullspace_gain * (pull - J.T @ np.linalg.solve(JJt + 1e-9 * np.eye(6), J @ pull))
+        ns = nullspace_gain * (pull - J.T @ np.linalg.solve(JJt + regularised, J @ pull))
         if max_step_rad is not None:
             limit = max_step_rad + float(np.linalg.norm(dq))
             n_ns = float(np.linalg.norm(ns))
@@ -281,20 +345,26 @@ def solve_ik(
     return IKResult(q_best, ep, er, it)
 
 
-def _rotvec(R: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Rotation vector of a rotation matrix (rad), shape (3,): the log map.
+def _clip(x: float, bound: float) -> float:
+    return min(max(x, -bound), bound)
 
-    Closed form away from a half turn (50x faster than scipy in this inner loop); scipy near pi.
+
+def _rotvec(R: tuple[float, ...]) -> tuple[float, float, float]:
+    """Rotation vector (rad) of a rotation matrix given as its row-major 9-tuple: the log map.
+
+    Closed form in scalars away from a half turn (this is the solver's inner loop); scipy near pi.
     """
-    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    s = 0.5 * np.linalg.norm(w)
-    c = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
-    angle = np.arctan2(s, c)
+    wx, wy, wz = R[7] - R[5], R[2] - R[6], R[3] - R[1]
+    s = 0.5 * math.sqrt(wx * wx + wy * wy + wz * wz)
+    c = 0.5 * (R[0] + R[4] + R[8] - 1.0)
+    angle = math.atan2(s, c)
     if angle < 1e-9:
-        return 0.5 * w
-    if angle > np.pi - 1e-3:
-        return se3.to_vec(se3.make(R))[3:]
-    return (angle / (2.0 * s)) * w
+        return 0.5 * wx, 0.5 * wy, 0.5 * wz
+    if angle > math.pi - 1e-3:
+        x, y, z = se3.to_vec(se3.make(np.reshape(R, (3, 3))))[3:].tolist()
+        return x, y, z
+    k = angle / (2.0 * s)
+    return k * wx, k * wy, k * wz
 
 
 def registered_error_m(
