@@ -164,3 +164,31 @@ def test_mean_with_weights_selects():
 def test_as_pose_rejects(bad):
     with pytest.raises(InvalidInputError):
         se3.as_pose(bad)
+
+
+def test_as_pose_one_pose_checks_as_the_batch_does():
+    """The scalar checks of a single (4, 4) pose accept and reject what the batched checks do, with the
+    same message, around each tolerance."""
+    rng = np.random.default_rng(3)
+    T0 = se3.from_rotvec(rng.normal(size=3), rng.normal(size=3))
+    cases = [T0]
+    for r, c, d in [(3, 0, 2e-6), (3, 3, 5e-7), (0, 1, 2e-6), (2, 2, 5e-7), (1, 3, np.inf), (0, 0, np.nan)]:
+        T = T0.copy()
+        T[r, c] += d
+        cases.append(T)
+    cases.append(T0 @ np.diag([1.0, 1.0, -1.0, 1.0]))  # a reflection
+    outcomes = []
+    for T in cases:
+        try:
+            se3.as_pose(T[None])
+            expected = None
+        except InvalidInputError as e:
+            expected = str(e)
+        outcomes.append(expected)
+        if expected is None:
+            assert se3.as_pose(T) is T
+        else:
+            with pytest.raises(InvalidInputError) as info:
+                se3.as_pose(T)
+            assert str(info.value) == expected
+    assert outcomes.count(None) == 3  # the pose and the two changes within the tolerance

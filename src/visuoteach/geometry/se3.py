@@ -20,6 +20,8 @@ Units: metres and radians.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation, Slerp
@@ -71,6 +73,9 @@ def as_pose(T: ArrayLike, name: str = "pose") -> NDArray[np.float64]:
         or its rotation block is not orthonormal with determinant +1 (tolerance 1e-6).
     """
     T = np.asarray(T, dtype=float)
+    if T.shape == (4, 4):
+        _check_one_pose(T, name)
+        return T
     if T.ndim < 2 or T.shape[-2:] != (4, 4):
         raise InvalidInputError(f"{name}: expected shape (..., 4, 4), got {T.shape}")
     if not np.all(np.isfinite(T)):
@@ -88,6 +93,25 @@ def as_pose(T: ArrayLike, name: str = "pose") -> NDArray[np.float64]:
     if np.abs(gram - np.eye(3)).max() > _ORTHO_TOL or det.min() <= 0:
         raise InvalidInputError(f"{name}: rotation block is not a proper rotation matrix")
     return T
+
+
+def _check_one_pose(T: NDArray[np.float64], name: str) -> None:
+    """:func:`as_pose`'s checks for one (4, 4) pose, in scalars: a robot validates its flange command at every
+    1 ms tick, where the batched checks' dozen numpy calls cost more than the inverse kinematics' error."""
+    v = T.ravel().tolist()
+    if not all(map(math.isfinite, v)):
+        raise InvalidInputError(f"{name}: contains NaN or infinite entries")
+    if max(abs(v[12]), abs(v[13]), abs(v[14]), abs(v[15] - 1.0)) > _ORTHO_TOL:
+        raise InvalidInputError(f"{name}: last row is not [0, 0, 0, 1]")
+    a, b, c, d, e, f, g, h, i = v[0], v[1], v[2], v[4], v[5], v[6], v[8], v[9], v[10]
+    # R^T R - I (columns' dot products) and det(R) by cofactors along the first row.
+    gram_error = max(
+        abs(a * a + d * d + g * g - 1.0), abs(b * b + e * e + h * h - 1.0), abs(c * c + f * f + i * i - 1.0),
+        abs(a * b + d * e + g * h), abs(a * c + d * f + g * i), abs(b * c + e * f + h * i),
+    )  # fmt: skip
+    det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+    if gram_error > _ORTHO_TOL or det <= 0:
+        raise InvalidInputError(f"{name}: rotation block is not a proper rotation matrix")
 
 
 def make(R: Rotation | ArrayLike | None = None, t: ArrayLike | None = None) -> NDArray[np.float64]:
