@@ -252,6 +252,8 @@ class SimCamera:
         return t_end - e + (np.arange(n) + 0.5) * e / n
 
     def next_due(self) -> float:
+        if self.config.blur_samples == 1:  # the cell asks at every tick: no array for the common case
+            return self._k * self._period
         return float(self._sample_times(self._k)[self._sub])
 
     def fire(self, t: float) -> None:

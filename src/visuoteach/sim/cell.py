@@ -156,6 +156,8 @@ class Cell:
         self._T_tool_needle = needle.T_tool_needle()
         self._T_world_needle = np.eye(4)
         self._dirty = True
+        self._body_ids: dict[str, int] = {}  # name -> body id: MuJoCo's named lookup costs more than the pose
+        self._needle_mocap = int(model.body_mocapid[self._body_id("needle")])
         if "driver_a" in tools:
             self.attach_needle("driver_a", self._T_tool_needle)
         self._sync()
@@ -275,7 +277,7 @@ class Cell:
 
     def set_pose(self, body: str, T_world_body: NDArray[np.float64]) -> None:
         """Place a free (mocap) body: a hand-held tool, the mandrel on its stand, the needle, the rig."""
-        mid = self.model.body_mocapid[self.model.body(body).id]
+        mid = self.model.body_mocapid[self._body_id(body)]
         if mid < 0:
             raise InvalidInputError(f"cell: body {body!r} is not a free body (it is on an arm)")
         self.data.mocap_pos[mid] = T_world_body[:3, 3]
@@ -291,7 +293,7 @@ class Cell:
             raise InvalidInputError(f"cell.play({body!r}): need n >= 2 times and (n, 4, 4) poses")
         if np.any(np.diff(times) <= 0):
             raise InvalidInputError(f"cell.play({body!r}): times must increase strictly")
-        if self.model.body_mocapid[self.model.body(body).id] < 0:
+        if self.model.body_mocapid[self._body_id(body)] < 0:
             raise InvalidInputError(f"cell.play: body {body!r} is not a free body")
         self._tracks[body] = _Track(
             times, Slerp(times, Rotation.from_matrix(T_world_body[:, :3, :3])), T_world_body[:, :3, 3]
@@ -342,7 +344,7 @@ class Cell:
         t = self.t
         for body, tr in self._tracks.items():
             p, R = tr.at(t)
-            mid = m.body_mocapid[m.body(body).id]
+            mid = m.body_mocapid[self._body_id(body)]
             d.mocap_pos[mid] = p
             d.mocap_quat[mid] = quat_wxyz(R)
         d.time = t
@@ -350,7 +352,7 @@ class Cell:
         if "needle" not in self._tracks:
             if self._needle_holder is not None:
                 self._T_world_needle = self._body_pose(self._needle_holder) @ self._T_tool_needle
-            mid = m.body_mocapid[m.body("needle").id]
+            mid = self._needle_mocap
             d.mocap_pos[mid] = self._T_world_needle[:3, 3]
             d.mocap_quat[mid] = quat_wxyz(self._T_world_needle[:3, :3])
             mujoco.mj_kinematics(m, d)
@@ -359,9 +361,21 @@ class Cell:
         mujoco.mj_camlight(m, d)
         self._dirty = False
 
+    def _body_id(self, name: str) -> int:
+        """The body's id (``KeyError`` for no such body), cached."""
+        i = self._body_ids.get(name)
+        if i is None:
+            i = self._body_ids[name] = int(self.model.body(name).id)
+        return i
+
     def _body_pose(self, name: str) -> NDArray[np.float64]:
-        i = self.model.body(name).id
-        return se3.make(self.data.xmat[i].reshape(3, 3), self.data.xpos[i])
+        i = self._body_id(name)
+        # se3.make's general (batched) form costs more than the copy (ground truth is logged every tick).
+        T = np.empty((4, 4))
+        T[:3, :3] = self.data.xmat[i].reshape(3, 3)
+        T[:3, 3] = self.data.xpos[i]
+        T[3] = (0.0, 0.0, 0.0, 1.0)
+        return T
 
     def pose(self, body: str) -> NDArray[np.float64]:
         """True world pose of a body now, shape (4, 4). Tools' bodies are their tool frames
