@@ -22,6 +22,7 @@ from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.linalg.lapack import dgesv as _dgesv
 
 from visuoteach.errors import InvalidInputError
 from visuoteach.geometry import se3
@@ -30,6 +31,8 @@ from visuoteach.geometry.registration import register_points
 __all__ = ["ARM_TYPES", "DHTable", "IKResult", "as_built", "dh_table", "registered_error_m", "solve_ik"]
 
 _HALF_PI = np.pi / 2.0
+_EYE6 = np.eye(6)
+_REGULARISED = 1e-9 * _EYE6  # the null-space projector's (undamped) solve, kept invertible
 _ALPHA_KUKA = np.array([-_HALF_PI, _HALF_PI, _HALF_PI, -_HALF_PI, -_HALF_PI, _HALF_PI, 0.0])
 
 
@@ -296,8 +299,7 @@ def solve_ik(
     q = np.asarray(q0, dtype=float).copy()
     q_seed = q.copy() if q_rest is None else np.asarray(q_rest, dtype=float)
     (t00, t01, t02, tx), (t10, t11, t12, ty), (t20, t21, t22, tz) = np.asarray(T_base_ee, dtype=float)[:3].tolist()
-    damped = damping**2 * np.eye(6)
-    regularised = 1e-9 * np.eye(6)
+    damped = damping**2 * _EYE6
     best = (math.inf, q.copy(), math.inf, math.inf)
     it = 0
     for it in range(1, max_iter + 1):  # noqa: B007  (the count is reported)
@@ -324,7 +326,7 @@ def solve_ik(
         J = _jacobian(rots, origins)
         e = np.array([_clip(e_px, 0.1), _clip(e_py, 0.1), _clip(e_pz, 0.1), *(_clip(w, 0.5) for w in e_r)])
         JJt = J @ J.T
-        y = np.linalg.solve(JJt + damped, e)
+        y = _solve(JJt + damped, e)
         dq = J.T @ y
         # Null-space projector of the (undamped) Jacobian: pull towards the rest posture without moving
         # the flange.
@@ -333,7 +335,7 @@ def solve_ik(
         # over many commands instead of jumping at the first one (which the joint servo's speed limits would
         # turn into a fast tool motion).
         pull = q_seed - q
-        ns = nullspace_gain * (pull - J.T @ np.linalg.solve(JJt + regularised, J @ pull))
+        ns = nullspace_gain * (pull - J.T @ _solve(JJt + _REGULARISED, J @ pull))
         if max_step_rad is not None:
             limit = max_step_rad + float(np.linalg.norm(dq))
             n_ns = float(np.linalg.norm(ns))
@@ -343,6 +345,13 @@ def solve_ik(
         q = q + dq
     _, q_best, ep, er = best
     return IKResult(q_best, ep, er, it)
+
+
+def _solve(A: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``A^-1 b`` for the solver's 6x6 systems by LAPACK's ``gesv`` called directly: ``np.linalg.solve``
+    runs the same routine (the same answer) behind 5 us of wrapping per call."""
+    x, info = _dgesv(A, b)[2:]
+    return x if info == 0 else np.linalg.solve(A, b)  # singular: numpy's error
 
 
 def _clip(x: float, bound: float) -> float:
