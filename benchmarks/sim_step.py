@@ -1,0 +1,57 @@
+"""Per-tick costs of the simulated cell outside the inverse kinematics (``benchmarks/kinematics.py``): the
+flange command's pose validation, a body's true pose (the sewing experiment logs four every tick), the
+camera's ``next_due`` (asked by the cell at every tick).
+
+Run: ``MUJOCO_GL=egl PYTHONPATH=src python benchmarks/sim_step.py``. Medians; each baseline is the previous
+implementation, kept below and run in the same process; the last line checks both give the same values.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np
+
+from _timing import median_time_s, report
+from visuoteach.geometry import se3
+from visuoteach.sim import CameraConfig, SimCamera, build_cell, sewing_cell
+
+
+def ref_body_pose(cell, name: str) -> np.ndarray:
+    """The previous ``Cell._body_pose``: a named lookup and se3.make."""
+    i = cell.model.body(name).id
+    return se3.make(cell.data.xmat[i].reshape(3, 3), cell.data.xpos[i])
+
+
+def ref_next_due(cam: SimCamera) -> float:
+    """The previous ``SimCamera.next_due``: through the exposure's sample times."""
+    return float(cam._sample_times(cam._k)[cam._sub])
+
+
+def main() -> None:
+    cell = build_cell(sewing_cell("robots"))
+    cam = SimCamera(cell, CameraConfig(noise_std=2.0), streaming=False)
+    bodies = ("needle", "mandrel", "driver_a", "driver_b")
+    T = cell.pose("driver_a")
+    T1 = T[None]
+    n = 200
+
+    t_new = median_time_s(lambda: [se3.as_pose(T, "flange command") for _ in range(n)], repeat=20) / n
+    t_old = median_time_s(lambda: [se3.as_pose(T1, "flange command") for _ in range(n)], repeat=20) / n
+    report("as_pose, one (4, 4) pose", t_new, t_old, "batched checks")
+    cell.pose("needle")  # synchronised: the figures are the lookups and copies alone
+    t_new = median_time_s(lambda: [cell._body_pose(b) for b in bodies for _ in range(n)], repeat=20) / n
+    t_old = median_time_s(lambda: [ref_body_pose(cell, b) for b in bodies for _ in range(n)], repeat=20) / n
+    report("four body poses (one tick's log)", t_new, t_old, "named lookup + se3.make")
+    t_new = median_time_s(lambda: [cam.next_due() for _ in range(n)], repeat=20) / n
+    t_old = median_time_s(lambda: [ref_next_due(cam) for _ in range(n)], repeat=20) / n
+    report("camera next_due", t_new, t_old, "through the sample times")
+    same = all(np.array_equal(cell._body_pose(b), ref_body_pose(cell, b)) for b in bodies)
+    print(f"same values: body poses {same}, next_due {cam.next_due() == ref_next_due(cam)}")
+    cam.close()
+
+
+if __name__ == "__main__":
+    main()
