@@ -94,13 +94,14 @@ class DemoConfig:
 
     @classmethod
     def quick(cls, seed: int = 0) -> DemoConfig:
-        """Fewer, shorter steps: 8 board views, 10 registration poses, 2 trials, two speeds, 3
-        demonstrations, 1 stitch (none at constant speed)."""
+        """Fewer, shorter steps, every stage still run: 8 board views, 8 registration poses per arm (and in
+        Task 1's task region), 1 trial per mode and registration, the sweep at twice demonstration speed
+        only (the trials are at demonstration speed), 3 demonstrations, 1 stitch (none at constant speed)."""
         return cls(
             seed=seed,
             calibration_views=8,
-            registration_poses=10,
-            trajectory=TrajectoryConfig(trials=2, speeds=(1.0, 2.0), registration_poses=10, demo_seed=seed),
+            registration_poses=8,
+            trajectory=TrajectoryConfig(trials=1, speeds=(2.0,), registration_poses=8, demo_seed=seed),
             demonstrations=3,
             stitches=1,
             constant_stitches=0,
