@@ -327,7 +327,7 @@ class SimCamera:
         for which, cam in enumerate(self._cam_ids):
             if len(states) == 1:
                 self.cell.restore_into(states[0], self._data)
-                rgb = self._render_one(cam).copy()
+                rgb = self._render_one(cam)  # no copy: _finish makes new images before the next render
             else:
                 acc = np.zeros(self._buf.shape, np.float32)
                 for s in states:
