@@ -91,7 +91,7 @@ class DHTable:
 
         Returns, per frame 0..7, the rotation as the row-major 9-tuple and the origin. A 7-link chain of
         4x4 products is some 60 numpy calls of a few elements each, which cost far more in call overhead
-        than the 400 flops themselves; Python floats do them at a third of the time (benchmarks/kinematics.py).
+        than the 400 flops themselves; Python floats do them two to three times faster (benchmarks/kinematics.py).
         Equal to the matrix products to round-off (tests/test_sim_kinematics.py).
         """
         theta, d, a, ca, sa = self._constants
