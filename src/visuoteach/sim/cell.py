@@ -149,6 +149,7 @@ class Cell:
         self._jaw_names = [t for t in tools if t.startswith("driver")]
         self._jaw = np.zeros(len(self._jaw_names))  # 0 closed .. 1 open
         self._jaw_cmd = np.zeros(len(self._jaw_names))
+        self._jaw_synced = False  # whether data.qpos holds self._jaw (jaws rarely move: not rewritten each tick)
         self._jaw_adr = np.array(
             [[model.jnt_qposadr[model.joint(f"{t}/jaw{k}").id] for k in (0, 1)] for t in self._jaw_names], np.int64
         ).reshape(-1, 2)
@@ -206,6 +207,7 @@ class Cell:
                 step = JAW_SPEED_RAD_S / JAW_OPEN_RAD * DT_S
                 self._jaw += np.clip(dj, -step, step)
                 self._dirty = True
+                self._jaw_synced = False
             else:
                 self._jaws_moving = False
         if self._tracks:
@@ -338,9 +340,10 @@ class Cell:
         d, m = self.data, self.model
         if self._q.size:
             d.qpos[self._qpos_adr] = self._q
-        if self._jaw.size:
+        if self._jaw.size and not self._jaw_synced:
             d.qpos[self._jaw_adr[:, 0]] = JAW_OPEN_RAD * self._jaw
             d.qpos[self._jaw_adr[:, 1]] = -JAW_OPEN_RAD * self._jaw
+            self._jaw_synced = True
         t = self.t
         for body, tr in self._tracks.items():
             p, R = tr.at(t)
