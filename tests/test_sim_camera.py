@@ -291,3 +291,26 @@ def test_frames_are_bgr_or_grey_uint8(cell):
     assert a[470, 5, 0] > a[470, 5, 2]
     bgr.close()
     grey.close()
+
+
+@pytest.mark.parametrize(("std", "grey"), [(2.0, False), (200.0, False), (2.0, True)])
+def test_noise_is_the_clean_image_plus_rounded_gaussian_noise_clipped(cell, std, grey):
+    """A noisy frame is clip(clean + round(N(0, std)), 0, 255) with the documented draw: four seeded banks
+    of rounded Gaussian noise, one of them and an offset picked per frame from (seed, index, view); at a
+    large std the clipping at 0 and 255 matters for most pixels."""
+    clean_cam = SimCamera(cell, CameraConfig(noise_std=0.0, grey=grey), streaming=False)
+    noisy_cam = SimCamera(cell, CameraConfig(noise_std=std, grey=grey, seed=3), streaming=False)
+    try:
+        clean, noisy = clean_cam.capture(index=7), noisy_cam.capture(index=7)
+        w, h = cell.spec.rig.image_size
+        rng = np.random.default_rng([3, 999])
+        shape = (h + 16, w + 16) + (() if grey else (3,))
+        banks = [np.round(rng.normal(0.0, std, shape)).astype(np.int16) for _ in range(4)]
+        for which, (c, n) in enumerate(((clean.left, noisy.left), (clean.right, noisy.right))):
+            pick = np.random.default_rng([3, 7, which])
+            bank, dy, dx = pick.integers(0, 4), *pick.integers(0, 16, 2)
+            expected = np.clip(c.image + banks[bank][dy : dy + h, dx : dx + w], 0, 255).astype(np.uint8)
+            np.testing.assert_array_equal(n.image, expected)
+    finally:
+        clean_cam.close()
+        noisy_cam.close()
