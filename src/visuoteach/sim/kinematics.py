@@ -337,8 +337,9 @@ def solve_ik(
         pull = q_seed - q
         ns = nullspace_gain * (pull - J.T @ _solve(JJt + _REGULARISED, J @ pull))
         if max_step_rad is not None:
-            limit = max_step_rad + float(np.linalg.norm(dq))
-            n_ns = float(np.linalg.norm(ns))
+            # np.linalg.norm's own arithmetic (sqrt of the dot product) without its dispatch.
+            limit = max_step_rad + math.sqrt(dq.dot(dq))
+            n_ns = math.sqrt(ns.dot(ns))
             if n_ns > limit:
                 ns *= limit / n_ns
         dq += ns
