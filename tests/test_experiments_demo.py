@@ -58,7 +58,7 @@ def test_the_stitch_is_judged_and_the_summary_says_so(demo_run):
     assert st["failed_primitive"] is None and len(st["primitive_durations_s"]) == 5, st
     assert st["check"] is not None and st["check"]["success"] == st["success"]
     assert st["success"] or st["reason"] in REASONS, st
-    assert st["grasp_source"] == "vision"
+    assert st["grasp_source"] == "nominal (not measured)"  # the default (SewingConfig.measure_grasp)
     res = doc["results"]
     assert res["Task 2 stitches succeeded"]["value"] == 100.0 * st["success"]
     assert res["Task 2 stitches succeeded"]["paper"] == 75.0
@@ -70,14 +70,6 @@ def test_the_stitch_is_judged_and_the_summary_says_so(demo_run):
     json.loads((demo_run / "summary.json").read_text(), parse_constant=lambda c: pytest.fail(f"{c} in summary"))
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="issue 7: with this session's changes combined, Task 2 succeeds in 3-4 of 8 stitches (the needle "
-    "grazes the wall by 0.02-0.23 mm); whether the quick run's one stitch at seed 0 is one that collides "
-    "depends on everything the run did before it (the stages before it set the time, hence the camera "
-    "frames' noise, and arm A's registration): with the shorter quick Task 1 and 8 registration poses it "
-    "succeeds (0.08 mm clearance), with the previous quick settings it grazed the wall",
-)
 def test_the_stitch_succeeds(demo_run):
     st = json.loads((demo_run / "summary.json").read_text())["sections"]["sewing"]["per_stitch"][0]
     assert st["success"], st

@@ -38,7 +38,7 @@ def learnt(tmp_path_factory):
     try:
         # Three demonstrations: in seed 0's the two drivers line up along the view while A re-grasps and
         # vision loses A for that whole (short) primitive; the pipeline must drop it and say why.
-        recs = record_demonstrations(s, s.camera.true_rig(), out / "demos", 3, seed=0)
+        recs = record_demonstrations(s, s.camera.true_rig(), out / "demos", 3, seed=0, measure_grasp=True)
     finally:
         s.close()
     model, dropped = learn_demonstrations([r.path for r in recs], out / "task.json", k_values=range(1, 3))
@@ -136,7 +136,7 @@ def test_task_start_puts_each_tool_at_its_first_reference_pose_with_joint_7_room
 
 @pytest.fixture(scope="module")
 def one_stitch(robots, learnt):
-    return run_stitches(robots, learnt[1], SewingConfig(stitches=1, seed=3))
+    return run_stitches(robots, learnt[1], SewingConfig(stitches=1, seed=3, measure_grasp=True))
 
 
 def test_a_stitch_reports_success_or_a_reason(one_stitch):

@@ -6,8 +6,9 @@ drivers, the mandrel on a stand). Each demonstration is one cycle of the simulat
 frames the cameras deliver are tracked by the real :class:`~visuoteach.vision.tracker.Tracker` through a
 calibrated rig, and written with :class:`~visuoteach.demo.recording.Recorder` (tool poses, the person's
 jaw events, metadata with the initial states, the object ``"needle"``, the task frame ``"mandrel"`` and
-the grasp of driver A measured by :func:`~visuoteach.vision.needle.detect_needle_grasp` where the person
-first shows the needle to the cameras, :func:`needle_view_pose`). :func:`learn_demonstrations` reads them
+the grasp of driver A: the design's nominal one, or with ``measure_grasp`` the one measured by
+:func:`~visuoteach.vision.needle.detect_needle_grasp` where the person first shows the needle to the
+cameras, :func:`needle_view_pose`). :func:`learn_demonstrations` reads them
 back and fits the :class:`~visuoteach.learn.TaskModel`.
 All demonstrations are on pair 0: the learnt references are relative to that pair's stitch frame, which
 the design file maps to any other pair.
@@ -15,9 +16,10 @@ the design file maps to any other pair.
 **Reproduction** (:func:`run_stitches`): the robots cell, calibrated and registered by
 :mod:`visuoteach.experiments.session`. Per stitch: drivers A and B go to their start postures; arm C
 presents the slot pair (:func:`~visuoteach.sim.robot.present_slot_pair`) from a home pose perturbed a
-little (the mandrel pose varies); the needle is put in A's jaws with a random grasp offset; A shows it
-to the cameras (:func:`needle_view_pose`, away from the mandrel, whose slots' bright strips pass for wire),
-the grasp is measured there by vision and A returns to its start; the executor runs the five primitives
+little (the mandrel pose varies); the needle is put in A's jaws with a random grasp offset (with
+``SewingConfig.measure_grasp``, A shows it to the cameras at :func:`needle_view_pose`, away from the
+mandrel, whose slots' bright strips pass for wire, the grasp is measured there by vision and A returns to
+its start; by default the nominal grasp is assumed, see there); the executor runs the five primitives
 of :func:`~visuoteach.control.taskref.task_reference`
 under servoing, in the frame ``T_cam_mandrel @ T_mandrel_stitch(pair) @ inv(T_mandrel_stitch(0))`` from
 the tracked mandrel. Between primitives the grasps follow the handovers (the new holder's grasp from the
@@ -125,6 +127,7 @@ def record_demonstrations(
     *,
     seed: int = 0,
     pair: int = 0,
+    measure_grasp: bool = False,
     progress: ProgressFn | None = None,
 ) -> list[DemoRecord]:
     """Record ``n_demos`` demonstrations seen by the cameras of a demonstration-cell session.
@@ -142,6 +145,10 @@ def record_demonstrations(
         Demonstration ``k`` is the person's cycle with seed ``seed + k``.
     pair : int
         The slot pair sewn.
+    measure_grasp : bool
+        The person shows the needle to the cameras before each demonstration and the grasp vision measures
+        there is recorded; False (the default, as :attr:`SewingConfig.measure_grasp`): the design's nominal
+        grasp is recorded. Learning and the reproduction must agree on this (see there).
     """
     if n_demos < 1:
         raise InvalidInputError(f"record demonstrations: n_demos must be >= 1, got {n_demos}")
@@ -158,17 +165,22 @@ def record_demonstrations(
             if progress is not None:
                 progress(f"demonstration {k + 1}/{n_demos}")
             demo = demonstrate(cell.design, cell.needle, 1, T_WORLD_MANDREL, seed=seed + k, pairs=[pair])
-            records.append(_record_one(session, source, demo, T_cam_world, out / f"demo_{k}", seed + k))
+            records.append(_record_one(session, source, demo, T_cam_world, out / f"demo_{k}", seed + k, measure_grasp))
     finally:
         source.close()
     return records
 
 
-def _record_one(session: Session, source: VisionSource, demo, T_cam_world, path: Path, seed: int) -> DemoRecord:
+def _record_one(
+    session: Session, source: VisionSource, demo, T_cam_world, path: Path, seed: int, measure_grasp: bool = False
+) -> DemoRecord:
     cell, camera = session.cell, session.camera
     # The person first shows the needle in A's jaws to the cameras, held up in front of them (where the
     # wire is seen against the table, not across the mandrel's slots), as a cell measures the grasp.
-    shown = _show_needle_by_hand(session, source, demo, T_cam_world)
+    if measure_grasp:
+        shown = _show_needle_by_hand(session, source, demo, T_cam_world)
+    else:
+        shown = (cell.needle.T_tool_needle(), "nominal (not measured)", float("nan"))
     # Start on the next camera period, after the frames of the previous demonstration are out.
     t0 = float(np.ceil((cell.t + 0.3) * 10.0) / 10.0)
     for name, T in demo.bodies().items():
@@ -461,6 +473,14 @@ class SewingConfig:
     executor_kwargs : dict
         Passed to :class:`~visuoteach.control.executor.Executor`, over the sewing defaults
         (:func:`executor_settings`).
+    measure_grasp : bool
+        Arm A shows the needle to the cameras before each stitch and the reproduction uses the grasp vision
+        measures there (:func:`_show_needle_by_robot`); False, the default: the design's nominal grasp.
+        The demonstrations must have been recorded the same way (:func:`record_demonstrations`): the learnt
+        needle path is the tracked driver's through the recorded grasp. Off because it costs success here:
+        the measurement errs by 0.19 mm at the tip (median, 20 grasps) where the grasps themselves vary by
+        1.5 deg of tilt (0.1 mm across the needle's circle), and the demonstrations' and the stitches'
+        measurement errors do not cancel (seed 0: 6 of 9 stitches measured, 10 of 10 nominal).
     """
 
     stitches: int = 8
@@ -476,6 +496,7 @@ class SewingConfig:
     fault_at_s: float = 0.5
     fault_q7_margin_rad: float = 0.1
     executor_kwargs: dict = field(default_factory=dict)
+    measure_grasp: bool = False
 
     def __post_init__(self) -> None:
         if self.stitches < 1:
@@ -793,7 +814,10 @@ def run_stitches(
             cell.set_jaw("driver_a", True)
             cell.attach_needle("driver_a", T_grasp)
             # A shows the needle to the cameras, away from the mandrel, and comes back to its start.
-            grasp_a, grasp_source = _show_needle_by_robot(session, tap, source, q_home["A"], needle)
+            if cfg.measure_grasp:
+                grasp_a, grasp_source = _show_needle_by_robot(session, tap, source, q_home["A"], needle)
+            else:
+                grasp_a, grasp_source = needle.T_tool_needle(), "nominal (not measured)"
             # The task frame: the mandrel's pose measured once, now, while arm C holds it still through the
             # stitch (the robust mean of 10 tracked frames). Read afresh at each primitive's start it was
             # the pose of a single frame, and at some starts a driver beside the slot hid the mandrel.
@@ -1122,7 +1146,15 @@ def run_experiment(
         s = open_session(sewing_cell("demonstration", seed=cfg.cell_seed), cam)
         try:
             rig = calibrate_rig(s, out / "calibration_demo", n_views=cfg.calibration_views)
-            recs = record_demonstrations(s, rig, out / "demos", cfg.demos, seed=cfg.sewing.seed, progress=say)
+            recs = record_demonstrations(
+                s,
+                rig,
+                out / "demos",
+                cfg.demos,
+                seed=cfg.sewing.seed,
+                measure_grasp=cfg.sewing.measure_grasp,
+                progress=say,
+            )
         finally:
             s.close()
         say("learning")
