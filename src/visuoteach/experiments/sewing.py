@@ -480,7 +480,7 @@ class SewingConfig:
         needle path is the tracked driver's through the recorded grasp. Off because it costs success here:
         the measurement errs by 0.19 mm at the tip (median, 20 grasps) where the grasps themselves vary by
         1.5 deg of tilt (0.1 mm across the needle's circle), and the demonstrations' and the stitches'
-        measurement errors do not cancel (seed 0: 6 of 9 stitches measured, 10 of 10 nominal).
+        measurement errors do not cancel (seed 0: 10 of 15 stitches measured, 28 of 30 nominal).
     """
 
     stitches: int = 8

@@ -125,11 +125,6 @@ def segment_needle(
         Fraction of the band's strongest response a pixel needs: the wire's flanks and faint clutter
         fall below it (0.45 measured best on renders, against 0.25 and 0.35: tip error p95 0.41 mm
         against 0.66 and 0.50 on 30 of the benchmark's grasps).
-    body_m : (float, float, float), optional
-        ``(radius, near, far)`` (m): the marker body about the driver's axis from ``near`` to ``far`` behind
-        the tool origin, left out like the jaws. Where the body sits close behind the jaws its faces' edges
-        appear beside the needle in views from behind the shaft (the simulated drivers' prisms 35 mm back:
-        16-20 % of the needle pixels were left off the arc without it, and every grasp was refused).
     grow_threshold : float, optional
         Hysteresis: also keep the pixels above this fraction of the band's strongest response (and half
         ``threshold_sigmas``) that are 8-connected to a kept one. A wire's ridge response fades over its
@@ -278,6 +273,11 @@ def detect_needle_grasp(
         beside the wire (the simulated cell's ``(0.0018, 0.012)``); None, the default, masks nothing:
         where the shaft points at the camera the mask would cover the whole needle (the synthetic
         benchmark's grasps: 11 of 20 lost).
+    body_m : (float, float, float), optional
+        ``(radius, near, far)`` (m): the marker body about the driver's axis from ``near`` to ``far`` behind
+        the tool origin, left out like the jaws. Where the body sits close behind the jaws its faces' edges
+        appear beside the needle in views from behind the shaft (the simulated drivers' prisms 35 mm back:
+        16-20 % of the needle pixels were left off the arc without it, and every grasp was refused).
     grow_threshold : float, optional
         Hysteresis in the segmentation (:func:`segment_needle`): the wire's last pixels at the tip, where
         the ridge response fades, are kept, so the fit does not read a short wire as slip. For sharp,
