@@ -97,3 +97,22 @@ def test_experiment_trajectory_rejects_bad_speeds(capsys):
     assert main(["experiment", "trajectory", "--speeds", "a,b"]) == 1
     err = capsys.readouterr().err.strip()
     assert err == "visuoteach: error: --speeds: expected comma-separated numbers, got 'a,b'"
+
+
+def test_experiment_sewing_logs_each_stitch_as_it_ends(demo_run, tmp_path):
+    # `visuoteach experiment sewing --model`: the main job's model reproduced in a fresh robot cell; each
+    # stitch is a line of stitches.jsonl when it ends, the same entry sewing.json gives at the end.
+    from visuoteach.experiments.sewing import ExperimentConfig, SewingConfig, run_experiment
+
+    cfg = ExperimentConfig(
+        sewing=SewingConfig(stitches=1, seed=5),
+        constant_stitches=0,
+        calibration_views=6,
+        register_poses=6,
+        model_path=demo_run / "task.json",
+    )
+    summary = run_experiment(tmp_path, cfg)
+    lines = [json.loads(x) for x in (tmp_path / "stitches.jsonl").read_text().splitlines()]
+    assert [x.pop("schedule") for x in lines] == ["variance"]
+    assert lines == json.loads(json.dumps(summary["per_stitch"], default=float))
+    assert summary["stitches"] == 1 and summary["demonstrations"] == []

@@ -1122,7 +1122,11 @@ class ExperimentConfig:
 def run_experiment(
     out_dir: str | Path, config: ExperimentConfig | None = None, progress: ProgressFn | None = None
 ) -> dict:
-    """Record, learn, reproduce, and write ``out_dir/sewing.json`` and the figures; returns the summary."""
+    """Record, learn, reproduce, and write ``out_dir/sewing.json`` and the figures; returns the summary.
+
+    Each stitch is also appended to ``out_dir/stitches.jsonl`` as it ends (one JSON object per line: the
+    ``per_stitch`` entry of ``sewing.json`` with ``"schedule": "variance"`` or ``"constant"``).
+    """
     import json
 
     from visuoteach.experiments.session import calibrate_rig, open_session, register_robots, registration_error
@@ -1161,6 +1165,9 @@ def run_experiment(
         model, dropped = learn_demonstrations([r.path for r in recs], out / "task.json")
     figures = [str(p) for p in plot_task(model, out / "primitives")]
     say("robot cell: calibrating and registering")
+    # One line per stitch as it ends: a long run (the 100-stitch goal) can be watched, and what it
+    # measured survives if it is stopped.
+    log = (out / "stitches.jsonl").open("w")
     s = open_session(sewing_cell("robots", seed=cfg.cell_seed), cam)
     try:
         calibrate_rig(s, out / "calibration_robots", n_views=cfg.calibration_views)
@@ -1170,7 +1177,15 @@ def run_experiment(
         finally:
             src.close()
         reg = {a: registration_error(s, a) for a in ("A", "B")}
-        res = run_stitches(s, model, cfg.sewing, progress=say)
+
+        def logged(schedule: str) -> StitchHook:
+            def hook(outcome: StitchOutcome, results: list, truth: list) -> None:
+                log.write(json.dumps({"schedule": schedule, **_stitch_json(outcome)}, default=float) + "\n")
+                log.flush()
+
+            return hook
+
+        res = run_stitches(s, model, cfg.sewing, progress=say, on_stitch=logged("variance"))
         const = None
         if cfg.constant_stitches:
             say("constant demonstration speed")
@@ -1179,9 +1194,11 @@ def run_experiment(
                 model,
                 dataclasses.replace(cfg.sewing, stitches=cfg.constant_stitches, constant_speed=True),
                 progress=say,
+                on_stitch=logged("constant"),
             )
     finally:
         s.close()
+        log.close()
     figures += plot_results(res, const, out)
     summary = summarise(res, const, recs, dropped, reg)
     summary["figures"] = figures
