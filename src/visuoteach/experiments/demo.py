@@ -28,8 +28,10 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as _dt
+import multiprocessing
 import time
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -61,6 +63,7 @@ from visuoteach.experiments.sewing import (
 from visuoteach.experiments.trajectory import TrajectoryConfig, TrajectoryResult, run_trajectory_trials
 from visuoteach.geometry import se3
 from visuoteach.learn.plot import plot_task
+from visuoteach.learn.task import TaskModel
 from visuoteach.sim import CameraConfig, sewing_cell
 from visuoteach.vision.rigfile import save_rig
 
@@ -177,6 +180,11 @@ def run_demo(
     cfg = config or DemoConfig()
     progress = _Progress(on_stage, on_step)
     run = _run_dir(Path(out_root))
+    # The figures are drawn in a second process while the simulation goes on: matplotlib takes a few
+    # seconds of one core per figure set, the simulation leaves the second core partly idle. The worker
+    # starts now so its imports are done by the time the first figures are asked for.
+    painter = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+    painter.submit(_import_figures)
     session = open_session(sewing_cell(seed=cfg.seed), CameraConfig(noise_std=cfg.camera_noise_std, seed=cfg.seed))
     try:
         progress.stage("calibrate")
@@ -215,11 +223,12 @@ def run_demo(
             recorder.close()
             source.close()
 
+        trajectory_figures = painter.submit(_trajectory_figures, traj, run)
         progress.stage("demonstrate")
         recs = _demonstrate(run, cfg, rig, progress.step)
         progress.stage("learn")
         model, dropped = learn_demonstrations([r.path for r in recs], run / "task.json")
-        primitive_figures = [Path(p).relative_to(run).as_posix() for p in plot_task(model, run / "primitives")]
+        primitive_figures = painter.submit(_primitive_figures, run / "task.json", run)
         progress.stage("sew")
         stitch_log: dict[str, list] = {}
 
@@ -245,26 +254,44 @@ def run_demo(
         _sewing_summary(summary, sew, const, recs, dropped, reg_error)
         # The report stage's own time is not in it: the summary is written during that stage.
         summary.sections["stage_durations_s"] = dict(progress.durations_s)
-        summary.figures.extend(
-            p.name
-            for p in (
-                figures.plot_trajectory_errors(traj, run / "trajectory_errors.png"),
-                figures.plot_speed_sweep(traj, run / "speed_sweep.png"),
-                figures.plot_paths(traj, run / "trajectory_paths.png"),
-            )
-        )
-        summary.figures.extend(Path(p).name for p in plot_results(sew, const, run))
-        summary.figures.extend(primitive_figures)
+        sewing_figures = painter.submit(plot_results, sew, const, run)
         T_cam_world = se3.inv(session.camera.T_world_camera("left"))
         write_replay(
             run / "replay.rrd",
             {**_replay(traj), **_stitch_replay(stitch_log.get("truth", []), T_cam_world)},
             points={"reference": traj.T_cam_reference[:, :3, 3] @ _FLIP[:3, :3].T},
         )
+        summary.figures.extend(trajectory_figures.result())
+        summary.figures.extend(Path(p).name for p in sewing_figures.result())
+        summary.figures.extend(primitive_figures.result())
         write_report(run, summary, title="visuoteach demo: the simulated sewing cell")
         return DemoResult(run, summary, traj, sew, const)
     finally:
         session.close()
+        painter.shutdown(cancel_futures=True)
+
+
+def _import_figures() -> None:
+    """The figure worker's first job: nothing but its imports (unpickling it imports this module, with it
+    matplotlib and the figure modules)."""
+
+
+def _trajectory_figures(traj: TrajectoryResult, run: Path) -> list[str]:
+    """Task 1's figures (in the figure worker); returns their names in the run folder."""
+    return [
+        p.name
+        for p in (
+            figures.plot_trajectory_errors(traj, run / "trajectory_errors.png"),
+            figures.plot_speed_sweep(traj, run / "speed_sweep.png"),
+            figures.plot_paths(traj, run / "trajectory_paths.png"),
+        )
+    ]
+
+
+def _primitive_figures(model_path: Path, run: Path) -> list[str]:
+    """The motion-primitive figures of the learnt model (in the figure worker), relative to the run folder."""
+    model = TaskModel.load(model_path)
+    return [Path(p).relative_to(run).as_posix() for p in plot_task(model, run / "primitives")]
 
 
 def _demonstrate(run: Path, cfg: DemoConfig, rig, say: Callable[[str], None]) -> list:

@@ -59,7 +59,7 @@ def plot_primitive(prim: PrimitiveModel, path: str | Path, *, n_sigma: float = 2
                 ax.plot(st.s, m, color=c, lw=2.0, label=("" if row == 0 else "r") + _AXES[j - sl.start])
             what = "position" if row == 0 else "rotation turned"
             ax.set_ylabel(f"{what} ({unit})")
-            ax.legend(loc="best", fontsize=7)
+            ax.legend(loc="upper left", fontsize=7)
         title = f"{tool}: {st.subject} in {st.frame}" + (" (static)" if st.static else f", K={st.k}")
         axes[0, col].set_title(title, fontsize=9)
         ax = axes[2, col]
@@ -71,9 +71,11 @@ def plot_primitive(prim: PrimitiveModel, path: str | Path, *, n_sigma: float = 2
         ax.set_yticks([0.5, 1.0, 2.0])
         ax.set_ylabel("sampling-rate ratio r")
         ax.set_xlabel("phase s")
-        ax.legend(loc="best", fontsize=7)
+        ax.legend(loc="upper left", fontsize=7)
     fig.suptitle(f"primitive {prim.index + 1}: {prim.label}  (demonstrated {prim.demo_duration_s:.2f} s)", fontsize=10)
-    fig.tight_layout()
+    # Fixed margins, not tight_layout: it draws the whole figure once more to measure the labels, and that
+    # and the legends' "best" placement were two thirds of the figure's cost (2 s per primitive).
+    fig.subplots_adjust(left=0.055 * 3 / len(tools), right=0.99, bottom=0.06, top=0.93, wspace=0.22, hspace=0.08)
     path = Path(path)
     fig.savefig(path, dpi=90)
     plt.close(fig)
