@@ -40,7 +40,6 @@ import numpy as np
 from visuoteach.control.registration import save_registration
 from visuoteach.demo.recording import Recorder
 from visuoteach.errors import InvalidInputError
-from visuoteach.experiments import figures
 from visuoteach.experiments.replay import Trajectory, write_replay
 from visuoteach.experiments.report import Result, Summary, write_report
 from visuoteach.experiments.session import (
@@ -62,7 +61,6 @@ from visuoteach.experiments.sewing import (
 )
 from visuoteach.experiments.trajectory import TrajectoryConfig, TrajectoryResult, run_trajectory_trials
 from visuoteach.geometry import se3
-from visuoteach.learn.plot import plot_task
 from visuoteach.learn.task import TaskModel
 from visuoteach.sim import CameraConfig, sewing_cell
 from visuoteach.vision.rigfile import save_rig
@@ -272,12 +270,16 @@ def run_demo(
 
 
 def _import_figures() -> None:
-    """The figure worker's first job: nothing but its imports (unpickling it imports this module, with it
-    matplotlib and the figure modules)."""
+    """The figure worker's first job: its imports. (Only the worker imports matplotlib: this process
+    never draws, and saves the import's second of start-up.)"""
+    from visuoteach.experiments import figures  # noqa: F401
+    from visuoteach.learn import plot  # noqa: F401
 
 
 def _trajectory_figures(traj: TrajectoryResult, run: Path) -> list[str]:
     """Task 1's figures (in the figure worker); returns their names in the run folder."""
+    from visuoteach.experiments import figures
+
     return [
         p.name
         for p in (
@@ -290,6 +292,8 @@ def _trajectory_figures(traj: TrajectoryResult, run: Path) -> list[str]:
 
 def _primitive_figures(model_path: Path, run: Path) -> list[str]:
     """The motion-primitive figures of the learnt model (in the figure worker), relative to the run folder."""
+    from visuoteach.learn.plot import plot_task
+
     model = TaskModel.load(model_path)
     return [Path(p).relative_to(run).as_posix() for p in plot_task(model, run / "primitives")]
 

@@ -16,16 +16,20 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
-from matplotlib.figure import Figure
-from matplotlib.patches import PathPatch
-from matplotlib.path import Path as MplPath
 
 from visuoteach.errors import InvalidInputError
 from visuoteach.vision.boards import aruco_dictionary
 from visuoteach.vision.tools import ToolBody
+
+# matplotlib is imported where a sheet is drawn, not with the module: the CLI imports this module for
+# every command, and matplotlib is a second of start-up.
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+    from matplotlib.path import Path as MplPath
 
 __all__ = ["PAPER_MM", "MarkerPlacement", "SheetLayout", "layout_sheet", "render_sheet"]
 
@@ -216,6 +220,8 @@ def layout_sheet(
 
 def _marker_path(placement: MarkerPlacement) -> MplPath:
     """The black cells of a marker as one compound path (one fill: no seams between cells)."""
+    from matplotlib.path import Path as MplPath
+
     dictionary = aruco_dictionary(placement.dictionary)
     n = dictionary.markerSize + 2
     bits = cv2.aruco.generateImageMarker(dictionary, placement.id, n, borderBits=1) < 128
@@ -229,6 +235,9 @@ def _marker_path(placement: MarkerPlacement) -> MplPath:
 
 
 def _figure(layout: SheetLayout, page: _Page, dpi: float | None = None) -> Figure:
+    from matplotlib.figure import Figure
+    from matplotlib.patches import PathPatch
+
     W, H = layout.width_mm, layout.height_mm
     if dpi is not None:
         # A raster page is a whole number of pixels: round the page (not the scale) to them, so that 1 mm is
