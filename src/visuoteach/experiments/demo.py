@@ -271,7 +271,7 @@ def run_demo(
 
 def _import_figures() -> None:
     """The figure worker's first job: its imports. (Only the worker imports matplotlib: this process
-    never draws, and saves the import's second of start-up.)"""
+    never draws.)"""
     from visuoteach.experiments import figures  # noqa: F401
     from visuoteach.learn import plot  # noqa: F401
 

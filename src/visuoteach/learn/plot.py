@@ -73,8 +73,8 @@ def plot_primitive(prim: PrimitiveModel, path: str | Path, *, n_sigma: float = 2
         ax.set_xlabel("phase s")
         ax.legend(loc="upper left", fontsize=7)
     fig.suptitle(f"primitive {prim.index + 1}: {prim.label}  (demonstrated {prim.demo_duration_s:.2f} s)", fontsize=10)
-    # Fixed margins, not tight_layout: it draws the whole figure once more to measure the labels, and that
-    # and the legends' "best" placement were two thirds of the figure's cost (2 s per primitive).
+    # Fixed margins, not tight_layout: it draws the whole figure once more to measure the labels; that and
+    # the legends' "best" placement were 43 % of a 3-tool figure's cost (2.1 s of CPU, benchmarks/figures.py).
     fig.subplots_adjust(left=0.055 * 3 / len(tools), right=0.99, bottom=0.06, top=0.93, wspace=0.22, hspace=0.08)
     path = Path(path)
     fig.savefig(path, dpi=90)

@@ -26,7 +26,7 @@ from visuoteach.vision.boards import aruco_dictionary
 from visuoteach.vision.tools import ToolBody
 
 # matplotlib is imported where a sheet is drawn, not with the module: the CLI imports this module for
-# every command, and matplotlib is a second of start-up.
+# every command, and matplotlib costs a few tenths of a second of start-up.
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
     from matplotlib.path import Path as MplPath
