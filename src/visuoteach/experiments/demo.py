@@ -181,10 +181,10 @@ def run_demo(
     # The figures are drawn in a second process while the simulation goes on: matplotlib takes a few
     # seconds of one core per figure set, the simulation leaves the second core partly idle. The worker
     # starts now so its imports are done by the time the first figures are asked for.
-    painter = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
-    painter.submit(_import_figures)
     session = open_session(sewing_cell(seed=cfg.seed), CameraConfig(noise_std=cfg.camera_noise_std, seed=cfg.seed))
+    painter = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
     try:
+        painter.submit(_import_figures)
         progress.stage("calibrate")
         rig = calibrate_rig(
             session,

@@ -1167,8 +1167,8 @@ def run_experiment(
     say("robot cell: calibrating and registering")
     # One line per stitch as it ends: a long run (the 100-stitch goal) can be watched, and what it
     # measured survives if it is stopped.
-    log = (out / "stitches.jsonl").open("w")
     s = open_session(sewing_cell("robots", seed=cfg.cell_seed), cam)
+    log = (out / "stitches.jsonl").open("w")
     try:
         calibrate_rig(s, out / "calibration_robots", n_views=cfg.calibration_views)
         src = VisionSource(s.camera, s.rig, [s.tools["driver_a"], s.tools["driver_b"]])
