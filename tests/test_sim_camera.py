@@ -314,3 +314,46 @@ def test_noise_is_the_clean_image_plus_rounded_gaussian_noise_clipped(cell, std,
     finally:
         clean_cam.close()
         noisy_cam.close()
+
+
+@pytest.mark.parametrize("tilt_rad", [0.15, 0.9])
+def test_ecc_with_the_cameras_blur_finds_the_true_corners(cell, detector, tilt_rad):
+    """The tracker's templates blurred by ``SimCamera.blur_sigma_px`` align to the renders without bias,
+    on faces seen squarely and at 52 deg; ECC's correlation peaks near that blur."""
+    from visuoteach.vision.refine import EccRefiner
+
+    cam = SimCamera(cell, CameraConfig(noise_std=2.0, seed=4), streaming=False)
+    blurs = np.round(np.arange(0.4, 1.45, 0.1), 2)
+    refiners = {b: EccRefiner(blur_sigma_px=b) for b in blurs}
+    radial, err, rho = [], [], {b: [] for b in blurs}
+    for k in range(5):
+        expected = {}
+        for tool, where in PLACES.items():
+            j = k % cell.tools[tool].prism.faces
+            face_camera(cell, tool, j, where, tilt_rad=tilt_rad)
+            expected[tool] = int(cell.tools[tool].prism.ids[j])
+        pair = cam.capture(index=k)
+        for view, frame in enumerate((pair.left, pair.right)):
+            gray = cv2.cvtColor(frame.image, cv2.COLOR_BGR2GRAY)
+            found = detect(detector, gray)
+            for tool, marker_id in expected.items():
+                if marker_id not in found:
+                    continue
+                truth = true_corners(cell, cam, tool, marker_id)[view]
+                for b, ref in refiners.items():
+                    r = ref.refine(gray, marker_id, found[marker_id])
+                    assert r is not None
+                    rho[b].append(r[1])
+                    if b == cam.blur_sigma_px:
+                        c = truth.mean(0)
+                        out = (truth - c) / np.linalg.norm(truth - c, axis=1)[:, None]
+                        radial.append(float(((r[0] - truth) * out).sum(1).mean()))
+                        err += list(np.linalg.norm(r[0] - truth, axis=1))
+    cam.close()
+    assert len(radial) >= 20  # of 30: two views of three tools in five renders
+    # Without bias: the corners neither outward nor inward on average (the blur of 1.1 that suits the
+    # synthetic renderer put them 0.1 px out here), and close to the truth.
+    assert abs(np.mean(radial)) < 0.05, np.mean(radial)
+    assert np.median(err) < 0.12 and max(err) < 0.4
+    best = max(blurs, key=lambda b: np.mean(rho[b]))
+    assert abs(best - cam.blur_sigma_px) < 0.25, best  # the grid steps by 0.1

@@ -126,6 +126,7 @@ class VisionSource:
         The calibrated rig.
     tools : sequence of ToolBody
     config : TrackerConfig, optional
+        By default the tracker's defaults with the camera's blur (``camera.blur_sigma_px``).
     recorder : Recorder, optional
         Every pose is also written to this recording (:mod:`visuoteach.demo.recording`).
     """
@@ -139,6 +140,9 @@ class VisionSource:
         recorder: Recorder | None = None,
     ):
         self.camera = camera
+        if config is None:  # templates blurred like the camera's images
+            blur = getattr(camera, "blur_sigma_px", None)
+            config = TrackerConfig() if blur is None else TrackerConfig(blur_sigma_px=blur)
         self.tracker = Tracker(rig, list(tools), config)
         self.recorder = recorder
         self.latest: dict[str, ToolPose] = {}

@@ -613,6 +613,7 @@ class _Tap:
 
     def __init__(self, camera):
         self.camera = camera
+        self.blur_sigma_px = camera.blur_sigma_px
         self.last = None
         self.black: tuple[float, float] | None = None
 

@@ -39,6 +39,15 @@ __all__ = ["CalibrationViews", "CameraConfig", "SimCamera"]
 _CV_FROM_GL = np.diag([1.0, -1.0, -1.0, 1.0])  # OpenCV optical frame from MuJoCo's camera frame
 
 
+# The renders' blur for the marker tracker's ECC templates (pixels, Gaussian sigma; pixel integration is
+# the refiner's own): MuJoCo's mip-mapped textures drawn by llvmpipe, with the ideal lens. Measured on the
+# tools' faces against the simulator's truth (still tools, seed 0, the true rig): the template blur at
+# which ECC's correlation peaks is 0.6-0.9 (more on oblique faces), and the still tools' poses are best
+# at 0.8-0.9 (driver A along Task 1's reference 0.09-0.14 deg and 0.02-0.07 mm off at 0.8, the mandrel
+# 0.12 deg; at 1.1, which suits the synthetic renderer's images, driver A was 0.15-0.46 deg off).
+RENDER_BLUR_SIGMA_PX = 0.8
+
+
 @dataclass(frozen=True)
 class CameraConfig:
     """How the simulated cameras behave (their geometry is the cell's :class:`~visuoteach.sim.layout.RigSpec`).
@@ -127,6 +136,8 @@ class SimCamera:
 
     def __init__(self, cell: Cell, config: CameraConfig | None = None, streaming: bool = True):
         self.cell, self.config = cell, config or CameraConfig()
+        #: The images' blur (pixels), for the tracker's templates (:data:`RENDER_BLUR_SIGMA_PX`).
+        self.blur_sigma_px = RENDER_BLUR_SIGMA_PX
         rig = cell.spec.rig
         self._size = rig.image_size
         w, h = self._size

@@ -52,7 +52,7 @@ def marker_template(
     cells = d.markerSize + 2
     ss = 8  # supersampling of the template: edges at exact fractional positions
     m_hi = cells * px_per_cell * ss
-    margin = round(margin_cells * px_per_cell)
+    margin = max(1, math.floor(margin_cells * px_per_cell + 1e-9))  # never wider than asked
     n = cells * px_per_cell + 2 * margin
     hi = np.full((n * ss, n * ss), 255, np.uint8)
     hi[margin * ss : margin * ss + m_hi, margin * ss : margin * ss + m_hi] = cv2.aruco.generateImageMarker(
@@ -129,7 +129,10 @@ class EccRefiner:
         if not side >= 6:  # also NaN
             return None
         img_ppc = side / self.cells
-        ppc = min(max(math.ceil(img_ppc), 3), 8)
+        # At least 4 template pixels per cell: at 3, half a cell of margin rounded to 2 pixels (0.67 cells)
+        # and reached past the prisms' 0.6-cell quiet zones into the next face; the mandrel's oblique faces
+        # (14-18 px markers) came out 0.1-0.25 px small on the simulated cell's renders.
+        ppc = min(max(math.ceil(img_ppc), 4), 8)
         scale = ppc / img_ppc  # template pixels per image pixel
         sigma = math.hypot(self.blur_sigma_px, math.sqrt(1.0 / 12.0)) * scale
         tpl, tc = marker_template(self.dictionary, int(marker_id), ppc, self.margin_cells, round(sigma, 1))
