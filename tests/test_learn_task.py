@@ -272,3 +272,32 @@ def test_k_is_raised_until_the_mean_follows_the_demonstrations(sewing):
     ks = [(s.k, q.k) for p, pp in zip(model.primitives, plain.primitives, strict=True)
           for s, q in zip(p.streams.values(), pp.streams.values(), strict=True) if not s.static]  # fmt: skip
     assert all(k >= k0 for k, k0 in ks) and any(k > k0 for k, k0 in ks)
+
+
+def _hand_and_stand_demo(rng, i):
+    """A hand moving 0.2 m with its own timing, beside a stand that is not static (its pose jitters by
+    about a millimetre, as a tracked mandrel does) but carries no motion."""
+    n = int(rng.integers(150, 220))
+    u = np.linspace(0, 1, n)
+    w = u + 0.3 * np.sin(np.pi * u) * (1 - u) * rng.uniform(-1, 1)
+    hand = se3.make(None, np.column_stack([0.2 * w, 0.05 * np.sin(np.pi * w), np.full(n, 0.4)]))
+    stand = se3.make(Rotation.from_rotvec(rng.normal(0, 0.002, (n, 3))).as_matrix(), rng.normal(0, 1e-3, (n, 3)))
+    t = u * 2.5
+    return Demonstration(
+        {"hand": t, "stand": t}, {"hand": hand, "stand": stand}, (), {"tools": ["hand", "stand"]}, f"hs[{i}]"
+    )
+
+
+def test_dtw_aligns_on_the_tools_that_carry_the_motion(rng):
+    demos = [_hand_and_stand_demo(rng, i) for i in range(5)]
+
+    def spread(model):
+        st = model.primitives[0].streams["hand"]
+        assert not model.primitives[0].streams["stand"].static  # moving, by the static test
+        x = np.stack([np.interp(st.s, s_i, x_i[:, 0]) for s_i, x_i in st.demos])
+        return float(np.ptp(x, axis=0).max())
+
+    # Aligned on the hand alone, the demonstrations agree at every phase to a few samples' travel ...
+    assert spread(fit_task(demos, **FAST)) < 0.01
+    # ... while the stand's jitter, standardised to weigh as much as the hand, scrambles the warp.
+    assert spread(fit_task(demos, align_min_motion_m=0.0, align_min_motion_rad=0.0, **FAST)) > 0.015

@@ -331,6 +331,8 @@ def fit_task(
     mean_tol_m: float | None = 0.5e-3,
     mean_tol_rad: float = float(np.radians(1.0)),
     end_blend: float = 0.05,
+    align_min_motion_m: float = 0.005,
+    align_min_motion_rad: float = 0.05,
     progress: Callable[[int, int, str], None] | None = None,
 ) -> TaskModel:
     """Learn a task model from demonstrations (the steps in the module docstring).
@@ -372,6 +374,14 @@ def fit_task(
     end_blend : float
         Over this much phase at each end of a moving stream the reference is blended into the
         demonstrations' aligned mean (where the jaws act; see ``_pin_ends``); 0: the GMR mean throughout.
+    align_min_motion_m, align_min_motion_rad : float
+        DTW aligns a primitive on the moving tools that move, in the median demonstration, further than
+        this from their mean pose (m, or rad); on all moving tools when none does. A tool that is not
+        static but barely moves (the mandrel on its stand, jostled or tracked through occlusions by
+        1-3 mm) otherwise weighs, standardised, as much as the tools that carry the motion, and its
+        jitter steers the warp: on the sewing task one demonstration's insertion came out half a
+        primitive late, cross-validation then chose K = 1 for the needle, and the reference ran
+        straight through the mandrel.
     progress : callable, optional
         ``progress(done, total, description)`` after each fitted stream (for progress bars).
 
@@ -421,7 +431,7 @@ def fit_task(
             for r, d, s, g in zip(raw, demos, segs, grs, strict=True)
         ]
         moving = [tool for tool in tools if not static[tool]]
-        phases = _phases(streams, moving or list(tools))
+        phases = _phases(streams, _alignment_tools(streams, moving, align_min_motion_m, align_min_motion_rad))
         charts = {tool: _chart([st[tool].T for st in streams], [ph[tool] for ph in phases]) for tool in tools}
         feats = [
             {tool: charts[tool].to_features(st[tool].T, ph[tool]) for tool in tools}
@@ -512,6 +522,25 @@ def alignment_series(streams, moving: Sequence[str]) -> tuple[NDArray[np.float64
             f = np.column_stack([np.interp(tb, streams[tool].times, f[:, j]) for j in range(f.shape[1])])
         cols.append(f)
     return np.hstack(cols), [(12 * i + 3, 12 * i + 12, 3.0) for i in range(len(moving))]
+
+
+def _alignment_tools(streams, moving: list[str], min_m: float, min_rad: float) -> list[str]:
+    """The tools DTW aligns a primitive on (see ``fit_task``'s ``align_min_motion_m``): the moving ones
+    whose median, over the demonstrations, of the largest distance from their mean pose exceeds
+    ``min_m`` or ``min_rad``; all moving tools when none does, every tool when none moves."""
+    if not moving:
+        return list(streams[0])
+
+    def reach(T: NDArray[np.float64]) -> tuple[float, float]:
+        m = se3.mean(T)[None]
+        return float(se3.translation_distance(T, m).max()), float(se3.rotation_angle(T, m).max())
+
+    keep = []
+    for tool in moving:
+        r = np.array([reach(st[tool].T) for st in streams])
+        if np.median(r[:, 0]) > min_m or np.median(r[:, 1]) > min_rad:
+            keep.append(tool)
+    return keep or moving
 
 
 def _phases(streams, moving: list[str]) -> list[dict[str, NDArray[np.float64]]]:
