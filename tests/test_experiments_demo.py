@@ -41,7 +41,7 @@ def test_outputs_exist(demo_run):
     assert len(rec.times["driver_a"]) > 100 and len(rec.times["mandrel"]) > 100
     # Task 2: the demonstrations recorded through vision, the model learnt from them, its figures.
     demos = sorted((demo_run / "recordings" / "demos").glob("demo_*"))
-    assert len(demos) == 3
+    assert len(demos) == 5
     for d in demos:
         assert set(read_recording(d).times) >= {"driver_a", "driver_b", "mandrel"}
     assert TaskModel.load(demo_run / "task.json").tools == ("driver_a", "driver_b", "mandrel")
@@ -65,7 +65,7 @@ def test_the_stitch_is_judged_and_the_summary_says_so(demo_run):
     cycle = res["Task 2 cycle time, speed schedule"]["value"]
     assert cycle == st["cycle_time_s"] and cycle > 0
     assert res["Task 2 cycle time / demonstrations"]["value"] == cycle / sewing["demo_duration_s"]
-    assert len(sewing["demonstrations"]) == 3 and doc["seeds"]["sewing"] == 0
+    assert len(sewing["demonstrations"]) == 5 and doc["seeds"]["sewing"] == 0
     # Strict JSON: no NaN anywhere.
     json.loads((demo_run / "summary.json").read_text(), parse_constant=lambda c: pytest.fail(f"{c} in summary"))
 

@@ -97,13 +97,14 @@ class DemoConfig:
     def quick(cls, seed: int = 0) -> DemoConfig:
         """Fewer, shorter steps, every stage still run: 8 board views, 8 registration poses per arm (and in
         Task 1's task region), 1 trial per mode and registration, the sweep at twice demonstration speed
-        only (the trials are at demonstration speed), 3 demonstrations, 1 stitch (none at constant speed)."""
+        only (the trials are at demonstration speed), 5 demonstrations as in the full run (from 3 the learnt
+        reference left the stitch 0.002-0.11 mm of the wall), 1 stitch (none at constant speed)."""
         return cls(
             seed=seed,
             calibration_views=8,
             registration_poses=8,
             trajectory=TrajectoryConfig(trials=1, speeds=(2.0,), registration_poses=8, demo_seed=seed),
-            demonstrations=3,
+            demonstrations=5,
             stitches=1,
             constant_stitches=0,
         )
