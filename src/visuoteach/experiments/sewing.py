@@ -613,7 +613,7 @@ class _Tap:
 
     def __init__(self, camera):
         self.camera = camera
-        self.blur_sigma_px = camera.blur_sigma_px
+        self.blur_sigma_px = getattr(camera, "blur_sigma_px", None)  # for VisionSource
         self.last = None
         self.black: tuple[float, float] | None = None
 
