@@ -10,6 +10,7 @@ import pytest
 from visuoteach.geometry import se3
 from visuoteach.sim import CameraConfig, SimCamera, build_cell, sewing_cell
 from visuoteach.vision.frames import FrameSource
+from visuoteach.vision.refine import EccRefiner
 
 # Where each tool is put, in the left camera frame, to show one face straight to the camera.
 # Both cameras see x from -0.055 to 0.155 m at 0.3 m (the right one sits 0.1 m to the right).
@@ -320,10 +321,8 @@ def test_noise_is_the_clean_image_plus_rounded_gaussian_noise_clipped(cell, std,
 def test_ecc_with_the_cameras_blur_finds_the_true_corners(cell, detector, tilt_rad):
     """The tracker's templates blurred by ``SimCamera.blur_sigma_px`` align to the renders without bias,
     on faces seen squarely and at 52 deg; ECC's correlation peaks near that blur."""
-    from visuoteach.vision.refine import EccRefiner
-
     cam = SimCamera(cell, CameraConfig(noise_std=2.0, seed=4), streaming=False)
-    blurs = np.round(np.arange(0.4, 1.45, 0.1), 2)
+    blurs = sorted({*np.round(np.arange(0.4, 1.45, 0.1), 2).tolist(), cam.blur_sigma_px})
     refiners = {b: EccRefiner(blur_sigma_px=b) for b in blurs}
     radial, err, rho = [], [], {b: [] for b in blurs}
     for k in range(5):

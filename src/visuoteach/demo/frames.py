@@ -32,7 +32,7 @@ from visuoteach.demo.segment import Segment
 from visuoteach.errors import InvalidInputError
 from visuoteach.geometry import se3
 
-__all__ = ["Stream", "grasps", "object_centric"]
+__all__ = ["Stream", "grasps", "object_centric", "reach"]
 
 
 @dataclass(frozen=True)
@@ -182,6 +182,12 @@ def object_centric(
     return out
 
 
+def reach(T: NDArray[np.float64]) -> tuple[float, float]:
+    """How far poses ``T`` ``(n, 4, 4)`` stray from their mean: the largest distance (m) and angle (rad)."""
+    m = se3.mean(T)[None]
+    return float(se3.translation_distance(T, m).max()), float(se3.rotation_angle(T, m).max())
+
+
 def _is_static(T: NDArray[np.float64], tol_m: float, tol_rad: float) -> bool:
-    m = se3.mean(T)
-    return bool(se3.translation_distance(T, m[None]).max() <= tol_m and se3.rotation_angle(T, m[None]).max() <= tol_rad)
+    d_m, d_rad = reach(T)
+    return d_m <= tol_m and d_rad <= tol_rad

@@ -52,7 +52,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from visuoteach.demo.demonstration import Demonstration
-from visuoteach.demo.frames import grasps, object_centric
+from visuoteach.demo.frames import grasps, object_centric, reach
 from visuoteach.demo.segment import PrimitiveMismatchError, check_sequences, segment
 from visuoteach.errors import DataNotFoundError, InvalidInputError
 from visuoteach.geometry import se3
@@ -530,11 +530,6 @@ def _alignment_tools(streams, moving: list[str], min_m: float, min_rad: float) -
     ``min_m`` or ``min_rad``; all moving tools when none does, every tool when none moves."""
     if not moving:
         return list(streams[0])
-
-    def reach(T: NDArray[np.float64]) -> tuple[float, float]:
-        m = se3.mean(T)[None]
-        return float(se3.translation_distance(T, m).max()), float(se3.rotation_angle(T, m).max())
-
     keep = []
     for tool in moving:
         r = np.array([reach(st[tool].T) for st in streams])
