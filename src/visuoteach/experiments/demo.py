@@ -11,7 +11,10 @@ Stages, every one through the real code (the simulator's ground truth only measu
    speed sweep; the vision stream of the trials is recorded (``recordings/trajectory``, MCAP);
 4. **demonstrate** (Task 2): the person sews with the hand-held drivers in front of the same cameras
    (the demonstration variant of the cell: the rig calibrated in stage 1 is used, as the cameras do not
-   move); each demonstration is tracked by vision and recorded (``recordings/demos/demo_<k>``, MCAP);
+   move); each demonstration is tracked by vision and recorded (``recordings/demos/demo_<k>``, MCAP).
+   The stage runs in a second process from the end of stage 1, beside stages 2 and 3, which it does
+   not depend on (``stage_durations_s`` in the summary gives its own wall time as
+   ``"demonstrate (worker)"``, and ``"demonstrate"`` the time waited for it after stage 3);
 5. **learn**: the task model from those recordings (``task.json``; ``primitives/`` the paper's
    motion-primitive figure per primitive);
 6. **sew**: the robots reproduce stitches under visual servoing with the speed schedule, each judged by
@@ -178,12 +181,14 @@ def run_demo(
     """
     cfg = config or DemoConfig()
     progress = _Progress(on_stage, on_step)
+    durations_s: dict[str, float] = {}
     run = _run_dir(Path(out_root))
     # The figures are drawn in a second process while the simulation goes on: matplotlib takes a few
     # seconds of one core per figure set, the simulation leaves the second core partly idle. The worker
     # starts now so its imports are done by the time the first figures are asked for.
     session = open_session(sewing_cell(seed=cfg.seed), CameraConfig(noise_std=cfg.camera_noise_std, seed=cfg.seed))
     painter = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+    demonstrator = _Demonstrator()
     try:
         painter.submit(_import_figures)
         progress.stage("calibrate")
@@ -195,9 +200,12 @@ def run_demo(
             progress=lambda done, total: progress.step(f"board pair {done}/{total}"),
         )
         save_rig(rig, run / "rig.yaml")
+        # The demonstrations need only the calibrated rig: they are recorded in a second process while
+        # this one registers the robots and runs Task 1 (the stages' simulations each keep about one core).
+        demonstrator.start(run, cfg, rig)
 
         progress.stage("register")
-        (run / "recordings").mkdir()
+        (run / "recordings").mkdir(exist_ok=True)  # the demonstrator may have made it
         recorder = Recorder(
             run / "recordings" / "trajectory",
             tools=list(session.tools),
@@ -224,7 +232,7 @@ def run_demo(
 
         trajectory_figures = painter.submit(_trajectory_figures, traj, run)
         progress.stage("demonstrate")
-        recs = _demonstrate(run, cfg, rig, progress.step)
+        recs, durations_s["demonstrate (worker)"] = demonstrator.result(progress.step)
         progress.stage("learn")
         model, dropped = learn_demonstrations([r.path for r in recs], run / "task.json")
         primitive_figures = painter.submit(_primitive_figures, run / "task.json", run)
@@ -252,7 +260,7 @@ def run_demo(
         summary = _summary(command, cfg, session, rig, regs, traj)
         _sewing_summary(summary, sew, const, recs, dropped, reg_error)
         # The report stage's own time is not in it: the summary is written during that stage.
-        summary.sections["stage_durations_s"] = dict(progress.durations_s)
+        summary.sections["stage_durations_s"] = {**progress.durations_s, **durations_s}
         sewing_figures = painter.submit(plot_results, sew, const, run)
         T_cam_world = se3.inv(session.camera.T_world_camera("left"))
         write_replay(
@@ -267,6 +275,7 @@ def run_demo(
         return DemoResult(run, summary, traj, sew, const)
     finally:
         session.close()
+        demonstrator.close()
         painter.shutdown(cancel_futures=True)
 
 
@@ -311,6 +320,62 @@ def _demonstrate(run: Path, cfg: DemoConfig, rig, say: Callable[[str], None]) ->
         )
     finally:
         demo_session.close()
+
+
+# The demonstrator process's channel for its progress lines (set by its pool's initializer).
+_worker_queue = None
+
+
+def _init_demonstrator(queue) -> None:
+    global _worker_queue
+    _worker_queue = queue
+
+
+def _demonstrate_in_worker(run: Path, cfg: DemoConfig, rig) -> tuple[list, float]:
+    """:func:`_demonstrate` in the demonstrator process; returns the records and its wall time (s)."""
+    t0 = time.perf_counter()
+    recs = _demonstrate(run, cfg, rig, _worker_queue.put if _worker_queue is not None else lambda _: None)
+    return recs, time.perf_counter() - t0
+
+
+class _Demonstrator:
+    """Stage 4 in a second (spawned) process, started as soon as the rig is calibrated.
+
+    It runs beside stages 2 and 3; :meth:`result` waits for it, forwarding its progress lines. A
+    ``multiprocessing`` pool rather than ``concurrent.futures``: a run that fails or is interrupted must be
+    able to stop the worker mid-stage (:meth:`close` terminates it), not wait for five demonstrations.
+    """
+
+    def __init__(self) -> None:
+        self._pool = None
+        self._job = None
+        self._queue = None
+
+    def start(self, run: Path, cfg: DemoConfig, rig) -> None:
+        ctx = multiprocessing.get_context("spawn")
+        self._queue = ctx.Queue()
+        self._pool = ctx.Pool(1, initializer=_init_demonstrator, initargs=(self._queue,))
+        self._job = self._pool.apply_async(_demonstrate_in_worker, (run, cfg, rig))
+
+    def result(self, say: Callable[[str], None]) -> tuple[list, float]:
+        """The records and the worker's wall time (s), once it is done; ``say`` gets its progress lines."""
+        if self._job is None:
+            raise RuntimeError("the demonstrations were not started")
+        while True:
+            self._job.wait(0.2)
+            last = None
+            while not self._queue.empty():
+                last = self._queue.get()
+            if last is not None:
+                say(last)
+            if self._job.ready():
+                return self._job.get()
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.terminate()
+            self._pool.join()
+            self._pool = None
 
 
 def _summary(command, cfg: DemoConfig, session, rig, regs, traj: TrajectoryResult) -> Summary:
