@@ -101,18 +101,23 @@ def test_experiment_trajectory_rejects_bad_speeds(capsys):
 
 def test_experiment_sewing_logs_each_stitch_as_it_ends(demo_run, tmp_path):
     # `visuoteach experiment sewing --model`: the main job's model reproduced in a fresh robot cell; each
-    # stitch is a line of stitches.jsonl when it ends, the same entry sewing.json gives at the end.
+    # stitch is a line of stitches.jsonl when it ends, the same entry sewing.json gives at the end. The
+    # constant-speed stitch is the worker process's share: its line comes when the worker is done.
     from visuoteach.experiments.sewing import ExperimentConfig, SewingConfig, run_experiment
 
     cfg = ExperimentConfig(
-        sewing=SewingConfig(stitches=1, seed=5),
-        constant_stitches=0,
+        sewing=SewingConfig(stitches=1, first=2, seed=5),
+        constant_stitches=1,
         calibration_views=6,
         register_poses=6,
         model_path=demo_run / "task.json",
     )
     summary = run_experiment(tmp_path, cfg)
     lines = [json.loads(x) for x in (tmp_path / "stitches.jsonl").read_text().splitlines()]
-    assert [x.pop("schedule") for x in lines] == ["variance"]
-    assert lines == json.loads(json.dumps(summary["per_stitch"], default=float))
+    by_kind = {x.pop("schedule"): x for x in lines}
+    assert len(lines) == 2 and set(by_kind) == {"variance", "constant"}
+    assert [by_kind["variance"]] == json.loads(json.dumps(summary["per_stitch"], default=float))
+    assert [by_kind["constant"]] == json.loads(json.dumps(summary["per_stitch_constant"], default=float))
+    for st in by_kind.values():  # both are stitch 2, with its seeds and slot pair
+        assert st["index"] == 2 and st["pair"] == 2 and st["seeds"] == {"stitch": [5, 2]}
     assert summary["stitches"] == 1 and summary["demonstrations"] == []

@@ -159,6 +159,37 @@ def test_camera_blackout_mid_primitive_fails_the_stitch_as_tracking_lost(robots,
     assert st.failed_primitive is not None and st.failed_primitive.startswith("1:")
 
 
+def test_a_share_of_the_stitches_runs_in_a_worker_on_a_fresh_cell(robots, learnt):
+    """``run_stitches_fresh`` in the worker process: the cell built again from its spec, with the rig and
+    registrations of the calibrated session, runs stitch 1 (0-based) with that stitch's own seeds; the
+    forced blackout falls on the share's first stitch and is reported as in the calibrated session."""
+    from visuoteach.experiments.sewing import run_stitches_fresh
+    from visuoteach.experiments.worker import Worker, report
+
+    *_, out = learnt
+    cfg = SewingConfig(stitches=1, first=1, fault="blackout", fault_at_s=0.3)
+    w = Worker()
+    lines: list[str] = []
+    try:
+        job = w.submit(
+            run_stitches_fresh,
+            sewing_cell("robots"),
+            CAMERA,
+            robots.rig,
+            robots.registrations,
+            out / "task.json",
+            cfg,
+            report,
+        )
+        (st,) = w.wait(job, lines.append).stitches
+    finally:
+        w.close()
+    assert st.index == 1 and st.pair == 1 and st.seeds == {"stitch": [0, 1]}
+    assert not st.success and st.reason == "tracking lost"
+    assert st.failed_primitive is not None and st.failed_primitive.startswith("1:")
+    assert any("index 1" in line for line in lines), lines
+
+
 def test_joint_7_started_against_its_limit_fails_the_stitch_as_joint_limit(robots, learnt):
     _, model, _, _ = learnt
     ref = task_reference(model, {"driver_a": "A", "driver_b": "B"})

@@ -18,11 +18,21 @@ def experiment() -> None:
 
 @experiment.command()
 @click.option("--stitches", default=8, show_default=True, help="Stitches reproduced (the paper: 8).")
+@click.option(
+    "--first",
+    type=click.IntRange(min=0),
+    default=0,
+    show_default=True,
+    help="Index of the first stitch (0-based): run one stitch of a long run again with its own seeds.",
+)
 @click.option("--demos", default=5, show_default=True, help="Demonstrations recorded and learnt from.")
 @click.option("--constant", default=2, show_default=True, help="Stitches also run at constant demonstration speed.")
 @click.option("--seed", default=0, show_default=True, help="Seeds the demonstrations and the per-stitch draws.")
 @click.option("--camera-rate", default=30.0, show_default=True, help="Camera frame rate (Hz).")
 @click.option("--no-servo", is_flag=True, help="Open loop through the registration (the paper's baseline).")
+@click.option(
+    "--no-worker", is_flag=True, help="Run every stitch in this process (by default half go to a second one)."
+)
 @click.option(
     "--model",
     type=click.Path(path_type=Path),
@@ -32,11 +42,13 @@ def experiment() -> None:
 @click.option("-o", "--output", type=click.Path(path_type=Path), default=Path("runs/sewing"), show_default=True)
 def sewing(
     stitches: int,
+    first: int,
     demos: int,
     constant: int,
     seed: int,
     camera_rate: float,
     no_servo: bool,
+    no_worker: bool,
     model: Path | None,
     output: Path,
 ) -> None:
@@ -45,10 +57,11 @@ def sewing(
 
     cfg = ExperimentConfig(
         demos=demos,
-        sewing=SewingConfig(stitches=stitches, seed=seed, servo=not no_servo),
+        sewing=SewingConfig(stitches=stitches, first=first, seed=seed, servo=not no_servo),
         constant_stitches=constant,
         camera_rate_hz=camera_rate,
         model_path=model,
+        worker=not no_worker,
     )
     with Progress(SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(), console=console) as bar:
         job = bar.add_task("starting", total=None)

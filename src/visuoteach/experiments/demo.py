@@ -19,7 +19,9 @@ Stages, every one through the real code (the simulator's ground truth only measu
    motion-primitive figure per primitive);
 6. **sew**: the robots reproduce stitches under visual servoing with the speed schedule, each judged by
    the sewing check (a failure reason per failed stitch), and some at constant demonstration speed for
-   the cycle-time comparison;
+   the cycle-time comparison. The worker process runs half of them
+   (:func:`~visuoteach.experiments.sewing.stitch_shares`: the constant-speed ones, then the last
+   scheduled ones) on a fresh session of the same cell, with this session's rig and registrations;
 7. **report**: ``summary.json`` (schema in :mod:`visuoteach.experiments.report`), ``report.html`` with
    the figures inline, the PNG figures, and ``replay.rrd`` (Rerun) of Task 1's reproduced paths and of
    the first stitch (needle, drivers and mandrel, the simulator's truth).
@@ -57,12 +59,16 @@ from visuoteach.experiments.sewing import (
     SewingConfig,
     SewingResult,
     learn_demonstrations,
+    merge_results,
     plot_results,
     record_demonstrations,
     run_stitches,
+    run_stitches_fresh,
+    stitch_shares,
     summarise,
 )
 from visuoteach.experiments.trajectory import TrajectoryConfig, TrajectoryResult, run_trajectory_trials
+from visuoteach.experiments.worker import Worker, report
 from visuoteach.geometry import se3
 from visuoteach.learn.task import TaskModel
 from visuoteach.sim import CameraConfig, sewing_cell
@@ -186,9 +192,9 @@ def run_demo(
     # The figures are drawn in a second process while the simulation goes on: matplotlib takes a few
     # seconds of one core per figure set, the simulation leaves the second core partly idle. The worker
     # starts now so its imports are done by the time the first figures are asked for.
-    session = open_session(sewing_cell(seed=cfg.seed), CameraConfig(noise_std=cfg.camera_noise_std, seed=cfg.seed))
+    session = open_session(sewing_cell(seed=cfg.seed), _camera_config(cfg))
     painter = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
-    demonstrator = _Demonstrator()
+    worker = Worker()
     try:
         painter.submit(_import_figures)
         progress.stage("calibrate")
@@ -200,12 +206,12 @@ def run_demo(
             progress=lambda done, total: progress.step(f"board pair {done}/{total}"),
         )
         save_rig(rig, run / "rig.yaml")
-        # The demonstrations need only the calibrated rig: they are recorded in a second process while
+        # The demonstrations need only the calibrated rig: they are recorded in the worker process while
         # this one registers the robots and runs Task 1 (the stages' simulations each keep about one core).
-        demonstrator.start(run, cfg, rig)
+        demonstrations = worker.submit(_demonstrate_in_worker, run, cfg, rig)
 
         progress.stage("register")
-        (run / "recordings").mkdir(exist_ok=True)  # the demonstrator may have made it
+        (run / "recordings").mkdir(exist_ok=True)  # the worker may have made it
         recorder = Recorder(
             run / "recordings" / "trajectory",
             tools=list(session.tools),
@@ -232,7 +238,7 @@ def run_demo(
 
         trajectory_figures = painter.submit(_trajectory_figures, traj, run)
         progress.stage("demonstrate")
-        recs, durations_s["demonstrate (worker)"] = demonstrator.result(progress.step)
+        recs, durations_s["demonstrate (worker)"] = worker.wait(demonstrations, progress.step)
         progress.stage("learn")
         model, dropped = learn_demonstrations([r.path for r in recs], run / "task.json")
         primitive_figures = painter.submit(_primitive_figures, run / "task.json", run)
@@ -244,16 +250,42 @@ def run_demo(
                 stitch_log["truth"] = truth
 
         sewing_cfg = SewingConfig(stitches=cfg.stitches, seed=cfg.seed)
-        sew = run_stitches(session, model, sewing_cfg, progress=progress.step, on_stitch=keep_first)
-        const = None
-        if cfg.constant_stitches:
-            progress.step("constant demonstration speed")
-            const = run_stitches(
+        const_cfg = dataclasses.replace(sewing_cfg, stitches=max(1, cfg.constant_stitches), constant_speed=True)
+        # The worker takes half of the stitches, on a fresh session of the same cell (the rig and the
+        # registrations made here); each stitch has its own seeds, so the share does not change a stitch's
+        # draws, only the cell's history before it.
+        w_sched, w_const = stitch_shares(cfg.stitches, cfg.constant_stitches)
+        fresh = (sewing_cell(seed=cfg.seed), _camera_config(cfg), rig, session.registrations, run / "task.json")
+        jobs = []
+        if w_const:
+            c = dataclasses.replace(const_cfg, stitches=w_const, first=cfg.constant_stitches - w_const)
+            jobs.append(("constant", worker.submit(run_stitches_fresh, *fresh, c, report)))
+        if w_sched:
+            c = dataclasses.replace(sewing_cfg, stitches=w_sched, first=cfg.stitches - w_sched)
+            jobs.append(("schedule", worker.submit(run_stitches_fresh, *fresh, c, report)))
+
+        def say(text: str) -> None:
+            beside = worker.latest()
+            progress.step(text + (f"; worker: {beside}" if beside else ""))
+
+        parts = {"schedule": [], "constant": []}
+        parts["schedule"].append(
+            run_stitches(
                 session,
                 model,
-                dataclasses.replace(sewing_cfg, stitches=cfg.constant_stitches, constant_speed=True),
-                progress=progress.step,
+                dataclasses.replace(sewing_cfg, stitches=cfg.stitches - w_sched),
+                progress=say,
+                on_stitch=keep_first,
             )
+        )
+        if cfg.constant_stitches > w_const:
+            progress.step("constant demonstration speed")
+            c = dataclasses.replace(const_cfg, stitches=cfg.constant_stitches - w_const)
+            parts["constant"].append(run_stitches(session, model, c, progress=say))
+        for kind, job in jobs:
+            parts[kind].append(worker.wait(job, lambda text: progress.step(f"worker: {text}")))
+        sew = merge_results(parts["schedule"], sewing_cfg)
+        const = merge_results(parts["constant"], const_cfg) if parts["constant"] else None
         reg_error = {a: registration_error(session, a) for a in ("A", "B")}
 
         progress.stage("report")
@@ -275,8 +307,12 @@ def run_demo(
         return DemoResult(run, summary, traj, sew, const)
     finally:
         session.close()
-        demonstrator.close()
+        worker.close()
         painter.shutdown(cancel_futures=True)
+
+
+def _camera_config(cfg: DemoConfig) -> CameraConfig:
+    return CameraConfig(noise_std=cfg.camera_noise_std, seed=cfg.seed)
 
 
 def _import_figures() -> None:
@@ -311,9 +347,7 @@ def _primitive_figures(model_path: Path, run: Path) -> list[str]:
 def _demonstrate(run: Path, cfg: DemoConfig, rig, say: Callable[[str], None]) -> list:
     """Stage 4: the person's demonstrations in the demonstration variant of the cell, seen by the same
     (calibrated) cameras, tracked and recorded."""
-    demo_session = open_session(
-        sewing_cell("demonstration", seed=cfg.seed), CameraConfig(noise_std=cfg.camera_noise_std, seed=cfg.seed)
-    )
+    demo_session = open_session(sewing_cell("demonstration", seed=cfg.seed), _camera_config(cfg))
     try:
         return record_demonstrations(
             demo_session, rig, run / "recordings" / "demos", cfg.demonstrations, seed=cfg.seed, progress=say
@@ -322,60 +356,11 @@ def _demonstrate(run: Path, cfg: DemoConfig, rig, say: Callable[[str], None]) ->
         demo_session.close()
 
 
-# The demonstrator process's channel for its progress lines (set by its pool's initializer).
-_worker_queue = None
-
-
-def _init_demonstrator(queue) -> None:
-    global _worker_queue
-    _worker_queue = queue
-
-
 def _demonstrate_in_worker(run: Path, cfg: DemoConfig, rig) -> tuple[list, float]:
-    """:func:`_demonstrate` in the demonstrator process; returns the records and its wall time (s)."""
+    """:func:`_demonstrate` in the worker process; returns the records and its wall time (s)."""
     t0 = time.perf_counter()
-    recs = _demonstrate(run, cfg, rig, _worker_queue.put if _worker_queue is not None else lambda _: None)
+    recs = _demonstrate(run, cfg, rig, report)
     return recs, time.perf_counter() - t0
-
-
-class _Demonstrator:
-    """Stage 4 in a second (spawned) process, started as soon as the rig is calibrated.
-
-    It runs beside stages 2 and 3; :meth:`result` waits for it, forwarding its progress lines. A
-    ``multiprocessing`` pool rather than ``concurrent.futures``: a run that fails or is interrupted must be
-    able to stop the worker mid-stage (:meth:`close` terminates it), not wait for five demonstrations.
-    """
-
-    def __init__(self) -> None:
-        self._pool = None
-        self._job = None
-        self._queue = None
-
-    def start(self, run: Path, cfg: DemoConfig, rig) -> None:
-        ctx = multiprocessing.get_context("spawn")
-        self._queue = ctx.Queue()
-        self._pool = ctx.Pool(1, initializer=_init_demonstrator, initargs=(self._queue,))
-        self._job = self._pool.apply_async(_demonstrate_in_worker, (run, cfg, rig))
-
-    def result(self, say: Callable[[str], None]) -> tuple[list, float]:
-        """The records and the worker's wall time (s), once it is done; ``say`` gets its progress lines."""
-        if self._job is None:
-            raise RuntimeError("the demonstrations were not started")
-        while True:
-            self._job.wait(0.2)
-            last = None
-            while not self._queue.empty():
-                last = self._queue.get()
-            if last is not None:
-                say(last)
-            if self._job.ready():
-                return self._job.get()
-
-    def close(self) -> None:
-        if self._pool is not None:
-            self._pool.terminate()
-            self._pool.join()
-            self._pool = None
 
 
 def _summary(command, cfg: DemoConfig, session, rig, regs, traj: TrajectoryResult) -> Summary:

@@ -66,13 +66,16 @@ __all__ = [
     "executor_settings",
     "flange_roll_range",
     "learn_demonstrations",
+    "merge_results",
     "needle_view_pose",
     "nominal_grasp",
     "plot_results",
     "record_demonstrations",
     "run_experiment",
     "run_stitches",
+    "run_stitches_fresh",
     "start_posture",
+    "stitch_shares",
     "summarise",
     "task_start_q",
     "usable",
@@ -452,6 +455,9 @@ class SewingConfig:
     ----------
     stitches : int
         Stitches reproduced (the paper: 8).
+    first : int
+        Index of the first stitch: stitches ``first .. first + stitches - 1`` are run, each with its own
+        seeds, slot pair and camera noise, so one stitch of a long run can be run again on its own.
     seed : int
         Per stitch ``i`` the seeds ``[seed, i]`` draw its grasp offset and mandrel pose, and the sensor noise
         of the frames the cameras take during it (:meth:`~visuoteach.sim.camera.SimCamera.reseed`).
@@ -484,6 +490,7 @@ class SewingConfig:
     """
 
     stitches: int = 8
+    first: int = 0
     seed: int = 0
     grasp_slip_rad: float = 0.03
     grasp_tilt_rad: float = float(np.radians(1.5))
@@ -499,8 +506,8 @@ class SewingConfig:
     measure_grasp: bool = False
 
     def __post_init__(self) -> None:
-        if self.stitches < 1:
-            raise InvalidInputError(f"sewing: stitches must be >= 1, got {self.stitches}")
+        if self.stitches < 1 or self.first < 0:
+            raise InvalidInputError(f"sewing: need stitches >= 1 and first >= 0, got {self.stitches}, {self.first}")
         if self.fault not in (None, "blackout", "joint_limit"):
             raise InvalidInputError(f"sewing: unknown fault {self.fault!r} (blackout, joint_limit)")
 
@@ -772,10 +779,10 @@ def run_stitches(
     T_ms0_inv = se3.inv(design.T_mandrel_stitch(0))
     outcomes = []
     try:
-        for i in range(cfg.stitches):
+        for i in range(cfg.first, cfg.first + cfg.stitches):
             pair = i % len(design.pairs)
             if progress is not None:
-                progress(f"stitch {i + 1}/{cfg.stitches} (pair {pair})")
+                progress(f"stitch {i + 1 - cfg.first}/{cfg.stitches} (index {i}, pair {pair})")
             rng = np.random.default_rng([cfg.seed, i])
             if hasattr(session.camera, "reseed"):
                 session.camera.reseed(cfg.seed, i)  # this stitch's camera noise
@@ -844,7 +851,7 @@ def run_stitches(
                 servo=cfg.servo,
                 **ex_kwargs,
             )
-            if cfg.fault == "blackout" and i == 0:
+            if cfg.fault == "blackout" and i == cfg.first:
                 tap.black = (clock.now() + cfg.fault_at_s, np.inf)
             grasps = {"A": grasp_a}
             hands.log.clear()
@@ -875,6 +882,59 @@ def run_stitches(
         hands.enabled = False
     demo_T = float(sum(p.demo_duration_s for p in model.primitives))
     return SewingResult(tuple(outcomes), cfg, demo_T)
+
+
+def run_stitches_fresh(
+    spec,
+    camera_config,
+    rig: StereoRig,
+    registrations: Mapping,
+    model_path: str | Path,
+    config: SewingConfig,
+    progress: ProgressFn | None = None,
+) -> SewingResult:
+    """:func:`run_stitches` on a session of its own: the cell of ``spec`` built afresh, given the rig and
+    the robots' registrations of a session of the same cell (a worker process's share of a run's stitches,
+    :mod:`visuoteach.experiments.worker`).
+
+    Parameters
+    ----------
+    spec : CellSpec
+        The robots cell's spec, as the calibrated session's (same seed: the same as-built errors).
+    camera_config : CameraConfig
+    rig : StereoRig
+    registrations : mapping of str to RobotRegistration
+        At least arms A and B.
+    model_path : path
+        The task model (JSON).
+    config : SewingConfig
+        Its ``first`` and ``stitches`` choose the share.
+    """
+    from visuoteach.experiments.session import open_session
+
+    session = open_session(spec, camera_config)
+    try:
+        session.rig = rig
+        session.registrations = dict(registrations)
+        return run_stitches(session, TaskModel.load(model_path), config, progress=progress)
+    finally:
+        session.close()
+
+
+def stitch_shares(stitches: int, constant: int) -> tuple[int, int]:
+    """How many of a run's speed-scheduled and constant-speed stitches a worker process runs beside the
+    calibrated session (:func:`run_stitches_fresh`): half of all, rounded down, the constant-speed ones
+    first and the scheduled ones from the end of the run. Never all the scheduled ones: the first stitch
+    stays in the calibrated session."""
+    w = (stitches + constant) // 2
+    wc = min(constant, w)
+    return max(0, min(w - wc, stitches - 1)), wc
+
+
+def merge_results(parts: Sequence[SewingResult], config: SewingConfig) -> SewingResult:
+    """One result of a run's stitches that ran in parts (sorted by stitch index), under ``config``."""
+    stitches = tuple(sorted((st for p in parts for st in p.stitches), key=lambda st: st.index))
+    return SewingResult(stitches, config, parts[0].demo_duration_s)
 
 
 def _handover_grasps(
@@ -1108,6 +1168,10 @@ class ExperimentConfig:
     register_poses : int
     model_path : Path or None
         Reproduce this task model instead of recording and learning one.
+    worker : bool
+        Run half of the stitches in a second process (:func:`stitch_shares`, :func:`run_stitches_fresh`),
+        in chunks of ``worker_chunk``; False: all in this one, in order.
+    worker_chunk : int
     """
 
     demos: int = 5
@@ -1118,6 +1182,8 @@ class ExperimentConfig:
     calibration_views: int = 12
     register_poses: int = 16
     model_path: Path | None = None
+    worker: bool = True
+    worker_chunk: int = 5
 
 
 def run_experiment(
@@ -1126,7 +1192,8 @@ def run_experiment(
     """Record, learn, reproduce, and write ``out_dir/sewing.json`` and the figures; returns the summary.
 
     Each stitch is also appended to ``out_dir/stitches.jsonl`` as it ends (one JSON object per line: the
-    ``per_stitch`` entry of ``sewing.json`` with ``"schedule": "variance"`` or ``"constant"``).
+    ``per_stitch`` entry of ``sewing.json`` with ``"schedule": "variance"`` or ``"constant"``); those of the
+    worker process (``config.worker``), as each of its chunks ends.
     """
     import json
 
@@ -1186,17 +1253,60 @@ def run_experiment(
 
             return hook
 
-        res = run_stitches(s, model, cfg.sewing, progress=say, on_stitch=logged("variance"))
-        const = None
-        if cfg.constant_stitches:
-            say("constant demonstration speed")
-            const = run_stitches(
-                s,
-                model,
-                dataclasses.replace(cfg.sewing, stitches=cfg.constant_stitches, constant_speed=True),
-                progress=say,
-                on_stitch=logged("constant"),
+        sched_cfg = cfg.sewing
+        const_cfg = dataclasses.replace(cfg.sewing, stitches=max(1, cfg.constant_stitches), constant_speed=True)
+        w_sched, w_const = stitch_shares(sched_cfg.stitches, cfg.constant_stitches) if cfg.worker else (0, 0)
+        parts: dict[str, list[SewingResult]] = {"variance": [], "constant": []}
+        jobs: list = []
+        if w_sched or w_const:
+            from visuoteach.experiments.worker import Worker, report
+
+            worker = Worker()
+            model_file = cfg.model_path if cfg.model_path is not None else out / "task.json"
+            fresh = (sewing_cell("robots", seed=cfg.cell_seed), cam, s.rig, s.registrations, model_file)
+            shares = [("constant", const_cfg, const_cfg.first + cfg.constant_stitches - w_const, w_const)]
+            shares.append(("variance", sched_cfg, sched_cfg.first + sched_cfg.stitches - w_sched, w_sched))
+            for kind, base, first, n in shares:
+                for k in range(first, first + n, cfg.worker_chunk):
+                    c = dataclasses.replace(base, first=k, stitches=min(cfg.worker_chunk, first + n - k))
+                    jobs.append((kind, worker.submit(run_stitches_fresh, *fresh, c, report)))
+
+        def collect(block: bool) -> None:
+            """Log and keep the worker's chunks that are done (in order)."""
+            while jobs and (block or jobs[0][1].ready()):
+                kind, job = jobs.pop(0)
+                part = worker.wait(job, lambda m: say(f"worker: {m}"))
+                for st in part.stitches:
+                    log.write(json.dumps({"schedule": kind, **_stitch_json(st)}, default=float) + "\n")
+                log.flush()
+                parts[kind].append(part)
+
+        def logged_and_collect(schedule: str) -> StitchHook:
+            hook = logged(schedule)
+
+            def both(outcome: StitchOutcome, results: list, truth: list) -> None:
+                hook(outcome, results, truth)
+                collect(block=False)
+
+            return both
+
+        try:
+            main_cfg = dataclasses.replace(sched_cfg, stitches=sched_cfg.stitches - w_sched)
+            parts["variance"].append(
+                run_stitches(s, model, main_cfg, progress=say, on_stitch=logged_and_collect("variance"))
             )
+            if cfg.constant_stitches > w_const:
+                say("constant demonstration speed")
+                c = dataclasses.replace(const_cfg, stitches=cfg.constant_stitches - w_const)
+                parts["constant"].append(
+                    run_stitches(s, model, c, progress=say, on_stitch=logged_and_collect("constant"))
+                )
+            collect(block=True)
+        finally:
+            if w_sched or w_const:
+                worker.close()
+        res = merge_results(parts["variance"], sched_cfg)
+        const = merge_results(parts["constant"], const_cfg) if parts["constant"] else None
     finally:
         s.close()
         log.close()

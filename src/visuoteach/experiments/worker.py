@@ -1,0 +1,88 @@
+"""A second process for a run's independent stages (the demonstrations, some of the stitches).
+
+The simulated cell's stages each keep about one core busy (the physics, the tracker, and the renderer's
+thread in part), so on a 2-core machine a stage that does not depend on the one running can go beside it.
+:class:`Worker` is one spawned process (spawn: MuJoCo's renderer and OpenBLAS are not fork-safe) that runs
+jobs in the order given. What a job reports with :func:`report` reaches the parent's callback while the
+parent waits for it (:meth:`Worker.wait`). A ``multiprocessing`` pool rather than
+``concurrent.futures``: a run that fails or is interrupted stops the process mid-job (:meth:`Worker.close`
+terminates it) instead of waiting for it to finish.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+from collections.abc import Callable
+from typing import Any
+
+__all__ = ["Worker", "report", "state"]
+
+_queue = None
+# What the worker's initializer built for its jobs (e.g. a session of the cell), by name.
+_state: dict[str, Any] = {}
+
+
+def report(text: str) -> None:
+    """In a job: send a progress line to the parent (nothing when not in a worker)."""
+    if _queue is not None:
+        _queue.put(text)
+
+
+def state() -> dict[str, Any]:
+    """In a job: what the worker's initializer built (see :class:`Worker`)."""
+    return _state
+
+
+def _init(queue, initializer, initargs) -> None:
+    global _queue
+    _queue = queue
+    if initializer is not None:
+        _state.update(initializer(*initargs) or {})
+
+
+class Worker:
+    """One spawned process running jobs in order.
+
+    Parameters
+    ----------
+    initializer : callable, optional
+        Run once in the process before any job: ``initializer(*initargs)`` returns a dict that jobs read
+        with :func:`state` (picklable, module-level, as for any spawned process).
+    initargs : tuple
+    """
+
+    def __init__(self, initializer: Callable[..., dict | None] | None = None, initargs: tuple = ()) -> None:
+        ctx = multiprocessing.get_context("spawn")
+        self._queue = ctx.Queue()
+        self._pool = ctx.Pool(1, initializer=_init, initargs=(self._queue, initializer, initargs))
+
+    def submit(self, fn: Callable, *args: Any):
+        """Queue ``fn(*args)`` (picklable, module-level); returns its handle for :meth:`wait`."""
+        if self._pool is None:
+            raise RuntimeError("the worker is closed")
+        return self._pool.apply_async(fn, args)
+
+    def wait(self, job, say: Callable[[str], None] | None = None, poll_s: float = 0.2) -> Any:
+        """The job's result (its exception re-raised here); ``say`` gets the latest progress line as it
+        comes."""
+        while True:
+            job.wait(poll_s)
+            last = self.latest()
+            if last is not None and say is not None:
+                say(last)
+            if job.ready():
+                return job.get()
+
+    def latest(self) -> str | None:
+        """The latest progress line sent since the last call, without waiting; None when none came."""
+        last = None
+        while self._queue is not None and not self._queue.empty():
+            last = self._queue.get()
+        return last
+
+    def close(self) -> None:
+        """Stop the process (a job still running is abandoned)."""
+        if self._pool is not None:
+            self._pool.terminate()
+            self._pool.join()
+            self._pool = None

@@ -1,0 +1,86 @@
+"""The worker process of a run's independent stages: results, errors and progress come back; close stops
+a job mid-way."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import pytest
+
+from visuoteach.experiments.sewing import merge_results, stitch_shares
+from visuoteach.experiments.worker import Worker, report, state
+
+
+def _count(n: int) -> int:
+    for k in range(n):
+        report(f"step {k + 1}/{n}")
+        time.sleep(0.05)
+    return n * state().get("scale", 1)
+
+
+def _nap(seconds: float) -> None:
+    report("napping")
+    time.sleep(seconds)
+
+
+def _scale(scale: int) -> dict:
+    return {"scale": scale}
+
+
+def test_a_job_returns_its_result_and_its_progress_lines():
+    w = Worker(_scale, (10,))
+    try:
+        lines: list[str] = []
+        assert w.wait(w.submit(_count, 6), lines.append, poll_s=0.02) == 60
+        assert lines and lines[-1] == "step 6/6"
+        assert all(line.startswith("step ") for line in lines)
+        assert w.wait(w.submit(math.hypot, 3.0, 4.0)) == 5.0  # jobs run in order on the same process
+    finally:
+        w.close()
+
+
+def test_a_jobs_error_is_raised_in_the_parent():
+    w = Worker()
+    try:
+        with pytest.raises(ValueError, match="math domain error"):
+            w.wait(w.submit(math.sqrt, -1.0))
+    finally:
+        w.close()
+
+
+def test_close_stops_a_running_job():
+    w = Worker()
+    w.submit(_nap, 60.0)
+    deadline = time.perf_counter() + 60.0
+    while w.latest() != "napping":  # the job has started
+        assert time.perf_counter() < deadline, "the worker never started its job"
+        time.sleep(0.05)
+    t0 = time.perf_counter()
+    w.close()
+    assert time.perf_counter() - t0 < 30.0  # terminated, not waited for
+    with pytest.raises(RuntimeError, match="closed"):
+        w.submit(math.sqrt, 1.0)
+
+
+@pytest.mark.parametrize(
+    ("stitches", "constant", "shares"),
+    [(8, 1, (3, 1)), (1, 0, (0, 0)), (2, 0, (1, 0)), (1, 1, (0, 1)), (3, 2, (0, 2)), (100, 0, (50, 0))],
+)
+def test_the_worker_takes_half_the_stitches_and_never_all_the_scheduled_ones(stitches, constant, shares):
+    assert stitch_shares(stitches, constant) == shares
+    w_sched, w_const = shares
+    assert w_sched + w_const == (stitches + constant) // 2
+    assert w_sched < stitches  # the first stitch stays in the calibrated session (its replay is recorded)
+
+
+def test_merged_parts_are_in_stitch_order():
+    from types import SimpleNamespace
+
+    from visuoteach.experiments.sewing import SewingConfig
+
+    a = SimpleNamespace(stitches=(SimpleNamespace(index=0), SimpleNamespace(index=1)), demo_duration_s=11.0)
+    b = SimpleNamespace(stitches=(SimpleNamespace(index=2),), demo_duration_s=11.0)
+    merged = merge_results([b, a], SewingConfig(stitches=3))
+    assert [st.index for st in merged.stitches] == [0, 1, 2]
+    assert merged.config.stitches == 3 and merged.demo_duration_s == 11.0
