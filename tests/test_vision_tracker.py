@@ -198,3 +198,40 @@ def test_a_still_marker_keeps_its_aligned_corners_and_opencv_threads_are_restore
         for i in set(shifted) & set(first):
             np.testing.assert_allclose(shifted[i][:, 0] - first[i][:, 0], 1.0, atol=0.05)
         assert cv2.getNumThreads() == before  # opencv_threads applies during step only
+
+
+def test_a_marker_that_stands_out_of_the_joint_fit_is_dropped(rng, monkeypatch):
+    """The mandrel with three faces in view; one marker's aligned corners put 1.3 px off in the left view
+    (as a face aligned once on a corrupted patch and then carried by optical flow). Its residual stays
+    under ``max_marker_residual_px`` but is several times the others': it is dropped, and the pose is
+    nearer the truth than with it. On the clean frame the rule changes nothing."""
+    import visuoteach.vision.refine as refine_mod
+
+    mandrel = TOOLS["mandrel"]
+    R = Rotation.from_euler("xyz", [90, 0, 20], degrees=True).as_matrix()
+    T = se3.make(R, [0.05, 0.0, 0.3]) @ se3.inv(mandrel.T_tool_body)
+    left, right = render_stereo(RIG, [(mandrel, T)], RenderStyle(blur_sigma_px=1.1, noise_sigma=4.0), rng)
+
+    def track(outlier_ratio: float):
+        tr = Tracker(RIG, [mandrel], TrackerConfig(threads=1, outlier_ratio=outlier_ratio))
+        p = tr.step(_frame(left, right))[0]
+        assert p.ok
+        return p, _body_errors(p.T_cam_tool, T, mandrel)
+
+    clean_new, clean_old = track(3.0), track(np.inf)
+    assert clean_new[0].n_corners == clean_old[0].n_corners == 24  # three faces in both views
+    np.testing.assert_allclose(clean_new[0].T_cam_tool, clean_old[0].T_cam_tool)
+
+    original = refine_mod.EccRefiner.refine
+
+    def off_in_the_left_view(self, gray, marker_id, corners, *, coarse=False):
+        out = original(self, gray, marker_id, corners, coarse=coarse)
+        if out is not None and marker_id == 17 and np.shares_memory(gray, left):
+            return out[0] + np.array([1.3, 0.0]), out[1]
+        return out
+
+    monkeypatch.setattr(refine_mod.EccRefiner, "refine", off_in_the_left_view)
+    (kept, (e_kept, _)), (dropped, (e_dropped, _)) = track(np.inf), track(3.0)
+    assert kept.n_corners == 24 and dropped.n_corners == 20  # the left view's marker 17 is gone
+    assert dropped.reprojection_rms_px < 0.5 * kept.reprojection_rms_px
+    assert e_dropped < 0.6 * e_kept

@@ -14,7 +14,7 @@ One :meth:`Tracker.step` per stereo frame:
 5. the faces the detector missed predicted from that pose in both views, aligned by ECC and kept when
    their correlation is at least ``min_correlation``; when the best two solutions are close in cost,
    the one whose predicted faces are found wins; then the final solve, with markers whose residual
-   exceeds ``max_marker_residual_px`` dropped.
+   exceeds ``max_marker_residual_px``, or stands out from the others' (``outlier_ratio``), dropped.
 
 A tool with no detected or tracked marker but a recent pose is searched for where its prediction puts
 it (step 5 alone); its pose is then ``tracked``.
@@ -75,6 +75,12 @@ class TrackerConfig:
         Frames a tool may go without any observation and still be searched for at its prediction.
     max_marker_residual_px : float
         Markers whose RMS reprojection error in the joint solve exceeds this are dropped.
+    outlier_ratio, outlier_floor_px : float
+        When three or more markers are seen (over both views), those whose RMS reprojection error also
+        exceeds ``outlier_ratio`` times the median of all and ``outlier_floor_px`` are dropped: a marker
+        that one bad alignment put 0.6-1.4 px off (a predicted face, then carried on by optical flow)
+        stays under ``max_marker_residual_px`` while the others fit to 0.1-0.2 px, and it turned a still
+        mandrel's pose by 1.3 deg.
     max_rms_px : float
         A solve whose final RMS exceeds this gives no pose.
     max_position_sigma_m : float
@@ -108,6 +114,8 @@ class TrackerConfig:
     max_track_age: int = 15
     max_pose_age: int = 5
     max_marker_residual_px: float = 1.5
+    outlier_ratio: float = 3.0
+    outlier_floor_px: float = 0.4
     max_rms_px: float = 1.5
     max_position_sigma_m: float = 1e-3
     upsample_when_empty: bool = True
@@ -575,12 +583,20 @@ class Tracker:
     def _reject_outliers(self, ti: int, sol: PoseSolution, obs: list[list[_Obs]]):
         c = self.config
         for _ in range(2):
+            rms = [
+                [float(np.sqrt(np.mean(sol.residuals_px[v][4 * k : 4 * k + 4] ** 2))) for k in range(len(obs[v]))]
+                for v in (0, 1)
+            ]
+            limit = c.max_marker_residual_px
+            every = rms[0] + rms[1]
+            # A consensus needs three faces at least: of two, the one that "stands out" may be the good one.
+            if len({o.obs.marker_id for v in (0, 1) for o in obs[v]}) >= 3:
+                limit = min(limit, max(c.outlier_floor_px, c.outlier_ratio * float(np.median(every))))
             keep = [[], []]
             dropped = False
             for v in (0, 1):
                 for k, o in enumerate(obs[v]):
-                    e = sol.residuals_px[v][4 * k : 4 * k + 4]
-                    if np.sqrt(np.mean(e**2)) > c.max_marker_residual_px:
+                    if rms[v][k] > limit:
                         dropped = True
                     else:
                         keep[v].append(o)
