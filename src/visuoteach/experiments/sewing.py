@@ -1268,7 +1268,8 @@ def run_experiment(
             shares.append(("variance", sched_cfg, sched_cfg.first + sched_cfg.stitches - w_sched, w_sched))
             for kind, base, first, n in shares:
                 for k in range(first, first + n, cfg.worker_chunk):
-                    c = dataclasses.replace(base, first=k, stitches=min(cfg.worker_chunk, first + n - k))
+                    # (A forced fault stays in this process's stitches: it is the run's first stitch.)
+                    c = dataclasses.replace(base, first=k, stitches=min(cfg.worker_chunk, first + n - k), fault=None)
                     jobs.append((kind, worker.submit(run_stitches_fresh, *fresh, c, report)))
 
         def collect(block: bool) -> None:
