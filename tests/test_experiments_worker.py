@@ -49,6 +49,21 @@ def test_a_jobs_error_is_raised_in_the_parent():
         w.close()
 
 
+def _crash(code: int) -> None:
+    import os
+
+    os._exit(code)
+
+
+def test_a_worker_that_dies_mid_job_is_an_error_not_a_hang():
+    w = Worker()
+    try:
+        with pytest.raises(RuntimeError, match="exit code 3"):
+            w.wait(w.submit(_crash, 3))
+    finally:
+        w.close()
+
+
 def test_close_stops_a_running_job():
     w = Worker()
     w.submit(_nap, 60.0)

@@ -54,7 +54,11 @@ class Worker:
     def __init__(self, initializer: Callable[..., dict | None] | None = None, initargs: tuple = ()) -> None:
         ctx = multiprocessing.get_context("spawn")
         self._queue = ctx.Queue()
+        before = set(multiprocessing.active_children())
         self._pool = ctx.Pool(1, initializer=_init, initargs=(self._queue, initializer, initargs))
+        # The pool's process (started by the constructor): if it dies, a pool starts another and the job
+        # it was running never completes, so :meth:`wait` watches this one.
+        self._procs = [p for p in multiprocessing.active_children() if p not in before]
 
     def submit(self, fn: Callable, *args: Any):
         """Queue ``fn(*args)`` (picklable, module-level); returns its handle for :meth:`wait`."""
@@ -64,7 +68,13 @@ class Worker:
 
     def wait(self, job, say: Callable[[str], None] | None = None, poll_s: float = 0.2) -> Any:
         """The job's result (its exception re-raised here); ``say`` gets the latest progress line as it
-        comes."""
+        comes.
+
+        Raises
+        ------
+        RuntimeError
+            If the worker process died during the job (a crash in native code, say).
+        """
         while True:
             job.wait(poll_s)
             last = self.latest()
@@ -72,6 +82,9 @@ class Worker:
                 say(last)
             if job.ready():
                 return job.get()
+            dead = [p for p in self._procs if not p.is_alive()]
+            if dead:
+                raise RuntimeError(f"the worker process stopped (exit code {dead[0].exitcode}) during a job")
 
     def latest(self) -> str | None:
         """The latest progress line sent since the last call, without waiting; None when none came."""
