@@ -20,7 +20,9 @@ def _count(n: int) -> int:
 
 
 def _nap(seconds: float) -> None:
-    report("napping")
+    import os
+
+    report(f"napping {os.getpid()}")
     time.sleep(seconds)
 
 
@@ -65,15 +67,21 @@ def test_a_worker_that_dies_mid_job_is_an_error_not_a_hang():
 
 
 def test_close_stops_a_running_job():
+    import os
+
     w = Worker()
-    w.submit(_nap, 60.0)
-    deadline = time.perf_counter() + 60.0
-    while w.latest() != "napping":  # the job has started
-        assert time.perf_counter() < deadline, "the worker never started its job"
+    w.submit(_nap, 600.0)
+    line = None
+    for _ in range(1200):  # until the job has started (a minute at most)
+        line = w.latest() or line
+        if line:
+            break
         time.sleep(0.05)
-    t0 = time.perf_counter()
-    w.close()
-    assert time.perf_counter() - t0 < 30.0  # terminated, not waited for
+    assert line is not None and line.startswith("napping "), "the worker never started its job"
+    pid = int(line.split()[1])
+    w.close()  # terminated and reaped, not waited for: the nap had ten minutes to go
+    with pytest.raises(ProcessLookupError):
+        os.kill(pid, 0)
     with pytest.raises(RuntimeError, match="closed"):
         w.submit(math.sqrt, 1.0)
 

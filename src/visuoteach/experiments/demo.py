@@ -31,7 +31,6 @@ Everything goes to ``OUT/<timestamp>/``.
 
 from __future__ import annotations
 
-import dataclasses
 import datetime as _dt
 import multiprocessing
 import time
@@ -59,12 +58,9 @@ from visuoteach.experiments.sewing import (
     SewingConfig,
     SewingResult,
     learn_demonstrations,
-    merge_results,
     plot_results,
     record_demonstrations,
-    run_stitches,
-    run_stitches_fresh,
-    stitch_shares,
+    run_stitches_shared,
     summarise,
 )
 from visuoteach.experiments.trajectory import TrajectoryConfig, TrajectoryResult, run_trajectory_trials
@@ -245,47 +241,21 @@ def run_demo(
         progress.stage("sew")
         stitch_log: dict[str, list] = {}
 
-        def keep_first(outcome, results, truth) -> None:
-            if not stitch_log:
+        def keep_first(schedule, outcome, results, truth) -> None:
+            if not stitch_log and schedule == "variance":
                 stitch_log["truth"] = truth
 
-        sewing_cfg = SewingConfig(stitches=cfg.stitches, seed=cfg.seed)
-        const_cfg = dataclasses.replace(sewing_cfg, stitches=max(1, cfg.constant_stitches), constant_speed=True)
-        # The worker takes half of the stitches, on a fresh session of the same cell (the rig and the
-        # registrations made here); each stitch has its own seeds, so the share does not change a stitch's
-        # draws, only the cell's history before it.
-        w_sched, w_const = stitch_shares(cfg.stitches, cfg.constant_stitches)
-        fresh = (sewing_cell(seed=cfg.seed), _camera_config(cfg), rig, session.registrations, run / "task.json")
-        jobs = []
-        if w_const:
-            c = dataclasses.replace(const_cfg, stitches=w_const, first=cfg.constant_stitches - w_const)
-            jobs.append(("constant", worker.submit(run_stitches_fresh, *fresh, c, report)))
-        if w_sched:
-            c = dataclasses.replace(sewing_cfg, stitches=w_sched, first=cfg.stitches - w_sched)
-            jobs.append(("schedule", worker.submit(run_stitches_fresh, *fresh, c, report)))
-
-        def say(text: str) -> None:
-            beside = worker.latest()
-            progress.step(text + (f"; worker: {beside}" if beside else ""))
-
-        parts = {"schedule": [], "constant": []}
-        parts["schedule"].append(
-            run_stitches(
-                session,
-                model,
-                dataclasses.replace(sewing_cfg, stitches=cfg.stitches - w_sched),
-                progress=say,
-                on_stitch=keep_first,
-            )
+        sew, const = run_stitches_shared(
+            session,
+            model,
+            SewingConfig(stitches=cfg.stitches, seed=cfg.seed),
+            cfg.constant_stitches,
+            spec=sewing_cell(seed=cfg.seed),
+            camera_config=_camera_config(cfg),
+            model_path=run / "task.json",
+            progress=progress.step,
+            on_stitch=keep_first,
         )
-        if cfg.constant_stitches > w_const:
-            progress.step("constant demonstration speed")
-            c = dataclasses.replace(const_cfg, stitches=cfg.constant_stitches - w_const)
-            parts["constant"].append(run_stitches(session, model, c, progress=say))
-        for kind, job in jobs:
-            parts[kind].append(worker.wait(job, lambda text: progress.step(f"worker: {text}")))
-        sew = merge_results(parts["schedule"], sewing_cfg)
-        const = merge_results(parts["constant"], const_cfg) if parts["constant"] else None
         reg_error = {a: registration_error(session, a) for a in ("A", "B")}
 
         progress.stage("report")

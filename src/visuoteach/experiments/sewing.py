@@ -74,6 +74,7 @@ __all__ = [
     "run_experiment",
     "run_stitches",
     "run_stitches_fresh",
+    "run_stitches_shared",
     "start_posture",
     "stitch_shares",
     "summarise",
@@ -937,6 +938,109 @@ def merge_results(parts: Sequence[SewingResult], config: SewingConfig) -> Sewing
     return SewingResult(stitches, config, parts[0].demo_duration_s)
 
 
+def run_stitches_shared(
+    session: Session,
+    model: TaskModel,
+    config: SewingConfig,
+    constant_stitches: int,
+    *,
+    spec,
+    camera_config,
+    model_path: str | Path,
+    worker: bool = True,
+    chunk: int = 5,
+    progress: ProgressFn | None = None,
+    on_stitch: Callable[[str, StitchOutcome, list, list], None] | None = None,
+) -> tuple[SewingResult, SewingResult | None]:
+    """A run's scheduled stitches (``config``) and ``constant_stitches`` at constant speed, half of them in
+    a worker process (:func:`stitch_shares`; :mod:`visuoteach.experiments.worker`).
+
+    The worker runs its share in chunks of ``chunk`` stitches, each on a fresh session of the cell of
+    ``spec`` with ``session``'s rig and registrations (:func:`run_stitches_fresh`), while this process runs
+    the rest in ``session``. Every stitch keeps its own seeds, so the share changes only the cell's history
+    before a stitch. A forced fault (``config.fault``) stays in this process: it is the run's first stitch.
+
+    Parameters
+    ----------
+    session, model, config : as for :func:`run_stitches`
+    constant_stitches : int
+        Stitches at constant demonstration speed, with the seeds of the scheduled stitches
+        ``config.first ...``.
+    spec : CellSpec
+        ``session``'s cell spec (same seed).
+    camera_config : CameraConfig
+        ``session``'s camera settings.
+    model_path : path
+        ``model`` as a file, for the worker.
+    worker : bool
+        False: every stitch in this process, in order.
+    progress : callable, optional
+        A line as each stitch starts (the worker's latest appended).
+    on_stitch : callable, optional
+        ``on_stitch(schedule, outcome, results, truth)`` after each stitch, ``schedule`` ``"variance"`` or
+        ``"constant"``; the worker's stitches as each of its chunks ends, with ``results`` and ``truth``
+        empty (they stay in the worker).
+
+    Returns
+    -------
+    (SewingResult, SewingResult or None)
+        The scheduled stitches and the constant-speed ones (None without any), each in stitch order.
+    """
+    from visuoteach.experiments.worker import Worker, report
+
+    const_cfg = dataclasses.replace(config, stitches=max(1, constant_stitches), constant_speed=True)
+    w_sched, w_const = stitch_shares(config.stitches, constant_stitches) if worker else (0, 0)
+    parts: dict[str, list[SewingResult]] = {"variance": [], "constant": []}
+    pool = Worker() if w_sched or w_const else None
+    jobs: list = []
+    fresh = (spec, camera_config, session.rig, session.registrations, model_path)
+    shares = [
+        ("constant", const_cfg, const_cfg.first + constant_stitches - w_const, w_const),
+        ("variance", config, config.first + config.stitches - w_sched, w_sched),
+    ]
+    for kind, base, first, n in shares:
+        for k in range(first, first + n, chunk):
+            c = dataclasses.replace(base, first=k, stitches=min(chunk, first + n - k), fault=None)
+            jobs.append((kind, pool.submit(run_stitches_fresh, *fresh, c, report)))
+
+    def say(text: str) -> None:
+        beside = pool.latest() if pool is not None else None
+        if progress is not None:
+            progress(text + (f"; worker: {beside}" if beside else ""))
+
+    def collect(block: bool) -> None:
+        while jobs and (block or jobs[0][1].ready()):
+            kind, job = jobs.pop(0)
+            part = pool.wait(job, lambda m: progress(f"worker: {m}") if progress is not None else None)
+            parts[kind].append(part)
+            for st in part.stitches:
+                if on_stitch is not None:
+                    on_stitch(kind, st, [], [])
+
+    def hook(kind: str) -> StitchHook:
+        def after(outcome: StitchOutcome, results: list, truth: list) -> None:
+            if on_stitch is not None:
+                on_stitch(kind, outcome, results, truth)
+            collect(block=False)
+
+        return after
+
+    try:
+        here = dataclasses.replace(config, stitches=config.stitches - w_sched)
+        parts["variance"].append(run_stitches(session, model, here, progress=say, on_stitch=hook("variance")))
+        if constant_stitches > w_const:
+            if progress is not None:
+                progress("constant demonstration speed")
+            c = dataclasses.replace(const_cfg, stitches=constant_stitches - w_const)
+            parts["constant"].append(run_stitches(session, model, c, progress=say, on_stitch=hook("constant")))
+        collect(block=True)
+    finally:
+        if pool is not None:
+            pool.close()
+    const = merge_results(parts["constant"], const_cfg) if parts["constant"] else None
+    return merge_results(parts["variance"], config), const
+
+
 def _handover_grasps(
     prim,
     res,
@@ -1246,68 +1350,23 @@ def run_experiment(
             src.close()
         reg = {a: registration_error(s, a) for a in ("A", "B")}
 
-        def logged(schedule: str) -> StitchHook:
-            def hook(outcome: StitchOutcome, results: list, truth: list) -> None:
-                log.write(json.dumps({"schedule": schedule, **_stitch_json(outcome)}, default=float) + "\n")
-                log.flush()
+        def logged(schedule: str, outcome: StitchOutcome, results: list, truth: list) -> None:
+            log.write(json.dumps({"schedule": schedule, **_stitch_json(outcome)}, default=float) + "\n")
+            log.flush()
 
-            return hook
-
-        sched_cfg = cfg.sewing
-        const_cfg = dataclasses.replace(cfg.sewing, stitches=max(1, cfg.constant_stitches), constant_speed=True)
-        w_sched, w_const = stitch_shares(sched_cfg.stitches, cfg.constant_stitches) if cfg.worker else (0, 0)
-        parts: dict[str, list[SewingResult]] = {"variance": [], "constant": []}
-        jobs: list = []
-        if w_sched or w_const:
-            from visuoteach.experiments.worker import Worker, report
-
-            worker = Worker()
-            model_file = cfg.model_path if cfg.model_path is not None else out / "task.json"
-            fresh = (sewing_cell("robots", seed=cfg.cell_seed), cam, s.rig, s.registrations, model_file)
-            shares = [("constant", const_cfg, const_cfg.first + cfg.constant_stitches - w_const, w_const)]
-            shares.append(("variance", sched_cfg, sched_cfg.first + sched_cfg.stitches - w_sched, w_sched))
-            for kind, base, first, n in shares:
-                for k in range(first, first + n, cfg.worker_chunk):
-                    # (A forced fault stays in this process's stitches: it is the run's first stitch.)
-                    c = dataclasses.replace(base, first=k, stitches=min(cfg.worker_chunk, first + n - k), fault=None)
-                    jobs.append((kind, worker.submit(run_stitches_fresh, *fresh, c, report)))
-
-        def collect(block: bool) -> None:
-            """Log and keep the worker's chunks that are done (in order)."""
-            while jobs and (block or jobs[0][1].ready()):
-                kind, job = jobs.pop(0)
-                part = worker.wait(job, lambda m: say(f"worker: {m}"))
-                for st in part.stitches:
-                    log.write(json.dumps({"schedule": kind, **_stitch_json(st)}, default=float) + "\n")
-                log.flush()
-                parts[kind].append(part)
-
-        def logged_and_collect(schedule: str) -> StitchHook:
-            hook = logged(schedule)
-
-            def both(outcome: StitchOutcome, results: list, truth: list) -> None:
-                hook(outcome, results, truth)
-                collect(block=False)
-
-            return both
-
-        try:
-            main_cfg = dataclasses.replace(sched_cfg, stitches=sched_cfg.stitches - w_sched)
-            parts["variance"].append(
-                run_stitches(s, model, main_cfg, progress=say, on_stitch=logged_and_collect("variance"))
-            )
-            if cfg.constant_stitches > w_const:
-                say("constant demonstration speed")
-                c = dataclasses.replace(const_cfg, stitches=cfg.constant_stitches - w_const)
-                parts["constant"].append(
-                    run_stitches(s, model, c, progress=say, on_stitch=logged_and_collect("constant"))
-                )
-            collect(block=True)
-        finally:
-            if w_sched or w_const:
-                worker.close()
-        res = merge_results(parts["variance"], sched_cfg)
-        const = merge_results(parts["constant"], const_cfg) if parts["constant"] else None
+        res, const = run_stitches_shared(
+            s,
+            model,
+            cfg.sewing,
+            cfg.constant_stitches,
+            spec=sewing_cell("robots", seed=cfg.cell_seed),
+            camera_config=cam,
+            model_path=cfg.model_path if cfg.model_path is not None else out / "task.json",
+            worker=cfg.worker,
+            chunk=cfg.worker_chunk,
+            progress=say,
+            on_stitch=logged,
+        )
     finally:
         s.close()
         log.close()
