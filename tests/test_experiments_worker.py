@@ -9,14 +9,14 @@ import time
 import pytest
 
 from visuoteach.experiments.sewing import merge_results, stitch_shares
-from visuoteach.experiments.worker import Worker, report, state
+from visuoteach.experiments.worker import Worker, report
 
 
 def _count(n: int) -> int:
     for k in range(n):
         report(f"step {k + 1}/{n}")
         time.sleep(0.05)
-    return n * state().get("scale", 1)
+    return 10 * n
 
 
 def _nap(seconds: float) -> None:
@@ -26,12 +26,8 @@ def _nap(seconds: float) -> None:
     time.sleep(seconds)
 
 
-def _scale(scale: int) -> dict:
-    return {"scale": scale}
-
-
 def test_a_job_returns_its_result_and_its_progress_lines():
-    w = Worker(_scale, (10,))
+    w = Worker()
     try:
         lines: list[str] = []
         assert w.wait(w.submit(_count, 6), lines.append, poll_s=0.02) == 60

@@ -32,10 +32,8 @@ Everything goes to ``OUT/<timestamp>/``.
 from __future__ import annotations
 
 import datetime as _dt
-import multiprocessing
 import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -185,11 +183,11 @@ def run_demo(
     progress = _Progress(on_stage, on_step)
     durations_s: dict[str, float] = {}
     run = _run_dir(Path(out_root))
-    # The figures are drawn in a second process while the simulation goes on: matplotlib takes a few
-    # seconds of one core per figure set, the simulation leaves the second core partly idle. The worker
-    # starts now so its imports are done by the time the first figures are asked for.
+    # The figures are drawn in a process of their own while the simulation goes on (matplotlib takes a
+    # few seconds of a core per figure set), so they never wait behind the worker's demonstrations or
+    # stitches. It starts now, so its imports are done by the time the first figures are asked for.
     session = open_session(sewing_cell(seed=cfg.seed), _camera_config(cfg))
-    painter = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+    painter = Worker()
     worker = Worker()
     try:
         painter.submit(_import_figures)
@@ -270,15 +268,15 @@ def run_demo(
             {**_replay(traj), **_stitch_replay(stitch_log.get("truth", []), T_cam_world)},
             points={"reference": traj.T_cam_reference[:, :3, 3] @ _FLIP[:3, :3].T},
         )
-        summary.figures.extend(trajectory_figures.result())
-        summary.figures.extend(Path(p).name for p in sewing_figures.result())
-        summary.figures.extend(primitive_figures.result())
+        summary.figures.extend(painter.wait(trajectory_figures))
+        summary.figures.extend(Path(p).name for p in painter.wait(sewing_figures))
+        summary.figures.extend(painter.wait(primitive_figures))
         write_report(run, summary, title="visuoteach demo: the simulated sewing cell")
         return DemoResult(run, summary, traj, sew, const)
     finally:
         session.close()
         worker.close()
-        painter.shutdown(cancel_futures=True)
+        painter.close()
 
 
 def _camera_config(cfg: DemoConfig) -> CameraConfig:

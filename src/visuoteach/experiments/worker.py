@@ -15,11 +15,9 @@ import multiprocessing
 from collections.abc import Callable
 from typing import Any
 
-__all__ = ["Worker", "report", "state"]
+__all__ = ["Worker", "report"]
 
 _queue = None
-# What the worker's initializer built for its jobs (e.g. a session of the cell), by name.
-_state: dict[str, Any] = {}
 
 
 def report(text: str) -> None:
@@ -28,34 +26,20 @@ def report(text: str) -> None:
         _queue.put(text)
 
 
-def state() -> dict[str, Any]:
-    """In a job: what the worker's initializer built (see :class:`Worker`)."""
-    return _state
-
-
-def _init(queue, initializer, initargs) -> None:
+def _init(queue) -> None:
     global _queue
     _queue = queue
-    if initializer is not None:
-        _state.update(initializer(*initargs) or {})
 
 
 class Worker:
-    """One spawned process running jobs in order.
+    """One spawned process running jobs in order (module-level, picklable functions, as for any spawned
+    process)."""
 
-    Parameters
-    ----------
-    initializer : callable, optional
-        Run once in the process before any job: ``initializer(*initargs)`` returns a dict that jobs read
-        with :func:`state` (picklable, module-level, as for any spawned process).
-    initargs : tuple
-    """
-
-    def __init__(self, initializer: Callable[..., dict | None] | None = None, initargs: tuple = ()) -> None:
+    def __init__(self) -> None:
         ctx = multiprocessing.get_context("spawn")
         self._queue = ctx.Queue()
         before = set(multiprocessing.active_children())
-        self._pool = ctx.Pool(1, initializer=_init, initargs=(self._queue, initializer, initargs))
+        self._pool = ctx.Pool(1, initializer=_init, initargs=(self._queue,))
         # The pool's process (started by the constructor): if it dies, a pool starts another and the job
         # it was running never completes, so :meth:`wait` watches this one.
         self._procs = [p for p in multiprocessing.active_children() if p not in before]
