@@ -51,7 +51,7 @@ def run_cell(world_name: str, seed: int) -> dict:
     world = World.parse(world_name)
     setup = CellSetup(seed=seed, calibration_views=8, register_poses=8, world=world)
     cfg = TrajectoryConfig(trials=1, speeds=(2.0,), registration_poses=8, demo_seed=seed)
-    row: dict = {"world": world_name, "seed": seed}
+    row: dict = {"world": world_name, "seed": seed, "tool_views": setup.tool_calibration_views}
     t0 = time.perf_counter()
     session = open_cell(setup)
     try:

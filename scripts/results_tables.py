@@ -147,12 +147,21 @@ def _budget_rows(doc: dict | None) -> list[str]:
             f"{r['open_loop_mm_mean']:.2f} mm, {r['open_loop_deg_mean']:.2f} deg | {r['fast_mm_mean']:.3f} mm, "
             f"{r['fast_deg_mean']:.3f} deg (x{r['fast_duration_ratio_mean']:.2f}) | {r['trials_aborted']} |"
         )
+    made = [r for r in doc.get("rows", []) if "tools" in r["world"] or r["world"] == "realistic"]
+    views = sorted({r.get("tool_views", 0) for r in made})
+    if views and views[0] > 0:
+        tools = (
+            "`ideal+tools` makes the prisms with face errors, which the set-up measures (`calibrate-tool`, "
+            f"{'/'.join(map(str, views))} stereo pairs of each tool turned by hand) before the robots hold them"
+        )
+    else:
+        tools = "`ideal+tools` leaves the prisms as made uncalibrated (`calibrate-tool` was not in the set-up)"
     out += [
         "",
         "The ideal row is the kind cell: its arms' kinematic error is scaled to the paper's 5.23 mm open loop, "
         "the cameras are exact and synchronised, the latency known, the tools exact. `ideal+robots` draws the "
         "as-built DH errors instead (smaller, after the task-region registration) and adds the servo's dynamics; "
-        "`ideal+tools` leaves the prisms as made uncalibrated (`calibrate-tool` is not yet in the set-up); "
+        f"{tools}; "
         "`ideal+timing` estimates the latency (`estimate-latency`) and corrects the unsynchronised views.",
     ]
     return [*out, ""]

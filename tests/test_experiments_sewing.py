@@ -157,8 +157,8 @@ def test_camera_blackout_mid_primitive_fails_the_stitch_as_tracking_lost(robots,
 
 
 def test_a_share_of_the_stitches_runs_in_a_worker_on_a_fresh_cell(robots, learnt):
-    """``run_stitches_fresh`` in the worker process: the cell built again from its spec, with the rig and
-    registrations of the calibrated session, runs stitch 1 (0-based) with that stitch's own seeds; the
+    """``run_stitches_fresh`` in the worker process: the cell built again from its spec, with the calibration
+    and registrations of the calibrated session, runs stitch 1 (0-based) with that stitch's own seeds; the
     forced blackout falls on the share's first stitch and is reported as in the calibrated session."""
     from visuoteach.experiments.shares import run_stitches_fresh
     from visuoteach.experiments.worker import Worker, report
@@ -172,7 +172,7 @@ def test_a_share_of_the_stitches_runs_in_a_worker_on_a_fresh_cell(robots, learnt
             run_stitches_fresh,
             sewing_cell("robots"),
             CAMERA,
-            robots.rig,
+            robots.calibration(),
             robots.registrations,
             out / "task.json",
             cfg,

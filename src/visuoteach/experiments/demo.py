@@ -46,6 +46,7 @@ from visuoteach.experiments.demonstrations import learn_demonstrations, record_d
 from visuoteach.experiments.replay import Trajectory, write_replay
 from visuoteach.experiments.report import Result, Summary, write_report
 from visuoteach.experiments.session import (
+    CellCalibration,
     CellSetup,
     VisionSource,
     calibrate,
@@ -62,7 +63,6 @@ from visuoteach.experiments.worker import Worker, report
 from visuoteach.geometry import se3
 from visuoteach.learn.task import TaskModel
 from visuoteach.vision.rigfile import save_rig
-from visuoteach.vision.stamps import CorrectedFrames
 
 __all__ = ["STAGES", "DemoConfig", "DemoResult", "run_demo"]
 
@@ -208,7 +208,7 @@ def run_demo(
         save_rig(rig, run / "rig.yaml")
         # The demonstrations need only the calibrated rig: they are recorded in the worker process while
         # this one registers the robots and runs Task 1 (the stages' simulations each keep about one core).
-        demonstrations = worker.submit(_demonstrate_in_worker, run, cfg, rig, session.stamp_correction)
+        demonstrations = worker.submit(_demonstrate_in_worker, run, cfg, session.calibration())
 
         progress.stage("register")
         (run / "recordings").mkdir(exist_ok=True)  # the worker may have made it
@@ -315,26 +315,24 @@ def _primitive_figures(model_path: Path, run: Path) -> list[str]:
     return [Path(p).relative_to(run).as_posix() for p in plot_task(model, run / "primitives")]
 
 
-def _demonstrate(run: Path, cfg: DemoConfig, rig, say: Callable[[str], None], stamps=None) -> list:
+def _demonstrate(run: Path, cfg: DemoConfig, calibration: CellCalibration, say: Callable[[str], None]) -> list:
     """Stage 4: the person's demonstrations in the demonstration variant of the cell, seen by the same
-    (calibrated) cameras, their stamps corrected as the robots cell measured (``stamps``), tracked and
-    recorded."""
-    demo_session = open_cell(cfg.setup, "demonstration")
-    if stamps is not None:
-        demo_session.camera = CorrectedFrames(demo_session.camera, stamps)
+    (calibrated) cameras, their stamps corrected and their tools calibrated as the robots cell measured
+    (``calibration``), tracked and recorded."""
+    demo_session = calibration.apply(open_cell(cfg.setup, "demonstration"))
     try:
         return record_demonstrations(
-            demo_session, rig, run / "recordings" / "demos", cfg.demonstrations, seed=cfg.seed, progress=say,
-            measure_grasp=cfg.measure_grasp,
+            demo_session, calibration.rig, run / "recordings" / "demos", cfg.demonstrations, seed=cfg.seed,
+            progress=say, measure_grasp=cfg.measure_grasp,
         )  # fmt: skip
     finally:
         demo_session.close()
 
 
-def _demonstrate_in_worker(run: Path, cfg: DemoConfig, rig, stamps=None) -> tuple[list, float]:
+def _demonstrate_in_worker(run: Path, cfg: DemoConfig, calibration: CellCalibration) -> tuple[list, float]:
     """:func:`_demonstrate` in the worker process; returns the records and its wall time (s)."""
     t0 = time.perf_counter()
-    recs = _demonstrate(run, cfg, rig, report, stamps)
+    recs = _demonstrate(run, cfg, calibration, report)
     return recs, time.perf_counter() - t0
 
 
@@ -371,6 +369,10 @@ def _summary(command, cfg: DemoConfig, session, rig, regs, traj: TrajectoryResul
     results["Task 1 aborted trials"] = Result(float(len(traj.failures())), "trials", goal="0")
     sections = {
         "calibration": {"rms_px": rig.rms_px, "pairs_used": rig.meta.get("pairs_used"), **rig_error(session)},
+        "tool_calibration": {
+            name: {k: report[k] for k in ("views", "frames", "rms_px", "sigma_mm", "sigma_deg") if k in report}
+            for name, report in session.tool_calibrations.items()
+        },
         "registration": {
             n: {
                 "rms_translation_mm": r.fit.rms_translation_m * mm,

@@ -42,12 +42,14 @@ from visuoteach.vision.tracker import Tracker, TrackerConfig
 
 __all__ = [
     "SEWING_ROLES",
+    "CellCalibration",
     "CellSetup",
     "RegistrationRefused",
     "Session",
     "VisionSource",
     "calibrate",
     "calibrate_rig",
+    "calibrate_tools",
     "estimate_stamps",
     "open_cell",
     "open_session",
@@ -98,6 +100,10 @@ class Session:
     stamp_correction : StampCorrection or None
         The cameras' estimated stamp delay, applied to every frame :attr:`camera` gives
         (:func:`estimate_stamps`); None: the stamps are taken as exposure times.
+    tool_calibrations : dict of str to dict
+        Per tool whose layout was calibrated (:func:`calibrate_tools`; :attr:`tools` then holds the
+        calibrated body), the calibration's summary (frames used, RMS reprojection error, each face's
+        sigma).
     """
 
     camera: LiveFrameSource
@@ -112,6 +118,7 @@ class Session:
     rig: StereoRig | None = None
     registrations: dict[str, RobotRegistration] = field(default_factory=dict)
     stamp_correction: Any = None
+    tool_calibrations: dict[str, dict] = field(default_factory=dict)
 
     def T_cam_base(self, arm: str) -> NDArray[np.float64]:
         """The registered pose of an arm's base in the camera frame."""
@@ -161,6 +168,51 @@ class Session:
         """Free the cameras (the renderers)."""
         self.camera.close()
 
+    def calibration(self) -> CellCalibration:
+        """What calibrating this session measured of its cameras and tools (:class:`CellCalibration`)."""
+        if self.rig is None:
+            raise InvalidInputError("session: the rig has not been calibrated")
+        calibrated = {name: self.tools[name] for name in self.tool_calibrations}
+        return CellCalibration(self.rig, self.stamp_correction, calibrated, dict(self.tool_calibrations))
+
+
+@dataclass(frozen=True)
+class CellCalibration:
+    """What a cell's calibration measured of its cameras and tools, not of its robots: the rig, the cameras'
+    stamp delay, and the layouts of the tools that were calibrated. A second session of the same cameras
+    and tools (a worker process's, or the demonstration cell's) starts from it (:meth:`apply`) instead of
+    calibrating again; the robots' registrations travel on their own.
+
+    Attributes
+    ----------
+    rig : StereoRig
+    stamps : StampCorrection or None
+    tools : dict of str to ToolBody
+        The calibrated tools (the others are the tool file's).
+    tool_reports : dict of str to dict
+        Their calibrations' summaries (:attr:`Session.tool_calibrations`).
+    """
+
+    rig: StereoRig
+    stamps: Any = None
+    tools: dict[str, ToolBody] = field(default_factory=dict)
+    tool_reports: dict[str, dict] = field(default_factory=dict)
+
+    def apply(self, session: Session) -> Session:
+        """Give ``session`` this rig, stamp correction (wrapping its camera) and tools; returns it."""
+        from visuoteach.vision.stamps import CorrectedFrames
+
+        unknown = sorted(set(self.tools) - set(session.tools))
+        if unknown:
+            raise InvalidInputError(f"calibration: the session has no tool {', '.join(unknown)}")
+        session.rig = self.rig
+        if self.stamps is not None and session.stamp_correction is None:
+            session.camera = CorrectedFrames(session.camera, self.stamps)
+            session.stamp_correction = self.stamps
+        session.tools.update(self.tools)
+        session.tool_calibrations.update(self.tool_reports)
+        return session
+
 
 @dataclass(frozen=True)
 class CellSetup:
@@ -194,6 +246,11 @@ class CellSetup:
         A registration whose residuals exceed this many times its arm's expected error
         (:attr:`~visuoteach.control.roles.Layout.expected_error`) is run again with twice the poses; still
         over, it is flagged, and a task on that robot is refused (:class:`RegistrationRefused`).
+    tool_views : int or None
+        Stereo pairs of each tool turned by hand from which :func:`calibrate` measures its marker layout
+        (:func:`calibrate_tools`; a user runs ``visuoteach calibrate-tool`` once per made tool). None: 48
+        where the world's tools are made with errors (printed and glued), 0 (the tool file as it is) where
+        they are exactly the file.
     """
 
     seed: int = 0
@@ -205,6 +262,7 @@ class CellSetup:
     mount: str = "file"
     check_factor: float = 3.0
     world: World = field(default_factory=World.ideal)
+    tool_views: int | None = None
 
     def __post_init__(self) -> None:
         if not (self.camera_rate_hz > 0 and np.isfinite(self.camera_rate_hz)):
@@ -224,6 +282,17 @@ class CellSetup:
             raise InvalidInputError(f"cell set-up: mount must be 'fit' or 'file', got {self.mount!r}")
         if not (self.check_factor >= 1 and np.isfinite(self.check_factor)):
             raise InvalidInputError(f"cell set-up: check_factor must be >= 1, got {self.check_factor}")
+        if self.tool_views is not None and self.tool_views != 0 and self.tool_views < 8:
+            raise InvalidInputError(
+                f"cell set-up: tool_views must be 0 (no tool calibration) or >= 8, got {self.tool_views}"
+            )
+
+    @property
+    def tool_calibration_views(self) -> int:
+        """The pairs per tool :func:`calibrate` calibrates its layout from (0: none)."""
+        if self.tool_views is not None:
+            return self.tool_views
+        return 48 if self.world.tools else 0
 
     def camera_config(self):
         """The simulated cameras' settings (the world's camera; ``camera_noise_std`` is the ideal camera's)."""
@@ -281,13 +350,65 @@ def calibrate(
 ) -> StereoRig:
     """The set-up's calibration step: :func:`calibrate_rig` from ``setup.calibration_views`` board pairs
     written to ``work_dir/calibration``, seeded by the set-up; then, when the cameras' stamps are not
-    exposure times (the world's ``timing``), their delay estimated (:func:`estimate_stamps`)."""
+    exposure times (the world's ``timing``), their delay estimated (:func:`estimate_stamps`); then the
+    layouts of the tools (``setup.tool_calibration_views`` pairs each, :func:`calibrate_tools`), written to
+    ``work_dir/tools.yaml``."""
     rig = calibrate_rig(
         session, Path(work_dir) / "calibration", n_views=setup.calibration_views, seed=setup.seed, progress=progress
     )
     if setup.world.timing and session.roles.holders and session.robots:
         estimate_stamps(session)
+    if setup.tool_calibration_views:
+        calibrate_tools(session, setup.tool_calibration_views, Path(work_dir) / "tools.yaml", seed=setup.seed)
     return rig
+
+
+def calibrate_tools(
+    session: Session,
+    n_views: int,
+    tools_file: str | Path | None = None,
+    *,
+    tools: Sequence[str] | None = None,
+    seed: int = 0,
+) -> dict[str, dict]:
+    """Measure the marker layouts of ``tools`` (default: every tool of the session not calibrated yet) from
+    ``n_views`` stereo pairs each of the tool turned by hand (the harness's ``tool_views``), through the
+    calibrated rig (:func:`~visuoteach.vision.toolcal.calibrate_tool`): ``session.tools`` then holds the
+    calibrated bodies, ``session.tool_calibrations`` their summaries, and ``tools_file`` (if given) the
+    tool file with them, as ``visuoteach calibrate-tool`` writes it. Returns the summaries of this call.
+
+    Raises
+    ------
+    InvalidInputError
+        If the rig is not calibrated, or the cell cannot show its tools (a real cell: calibrate each tool
+        with ``visuoteach calibrate-tool`` and give the cell its tool file).
+    """
+    from visuoteach.vision.toolcal import ToolCalConfig, calibrate_tool, write_tool_file
+    from visuoteach.vision.tools import default_tools_path
+
+    if session.rig is None:
+        raise InvalidInputError("tool calibration: the rig has not been calibrated")
+    if not hasattr(session.harness, "tool_views"):
+        raise InvalidInputError(
+            "tool calibration: this cell cannot show its tools by hand; run visuoteach calibrate-tool per tool"
+        )
+    names = list(tools) if tools is not None else [t for t in session.tools if t not in session.tool_calibrations]
+    config = ToolCalConfig(blur_sigma_px=getattr(session.camera, "blur_sigma_px", ToolCalConfig.blur_sigma_px))
+    done: dict[str, dict] = {}
+    for name in names:
+        frames = session.harness.tool_views(name, n_views, seed=seed)
+        cal = calibrate_tool(frames, session.rig, session.tools[name], config)
+        session.tools[name] = cal.tool
+        done[name] = {"views": n_views, **cal.summary()}
+    session.tool_calibrations.update(done)
+    if tools_file is not None and done:
+        source = getattr(getattr(session.harness, "cell", None), "spec", None)
+        source = getattr(source, "tools_path", None) or default_tools_path()
+        out = Path(tools_file)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        for k, name in enumerate(done):
+            write_tool_file(source if k == 0 else out, session.tools[name], out)
+    return done
 
 
 def estimate_stamps(session: Session, arm: str | None = None):

@@ -82,7 +82,7 @@ def run_experiment(
         if progress is not None:
             progress(msg)
 
-    recs, dropped = [], {}
+    recs, dropped, tools = [], {}, None
     if cfg.model_path is not None:
         model = TaskModel.load(cfg.model_path)
     else:
@@ -90,6 +90,7 @@ def run_experiment(
         s = open_cell(setup, "demonstration")
         try:
             rig = calibrate(s, setup, out / "demonstration_cell")
+            tools = s.calibration()  # the tools are calibrated once, before the robots hold them
             recs = record_demonstrations(
                 s,
                 rig,
@@ -110,6 +111,9 @@ def run_experiment(
     s = open_cell(setup, "robots")
     log = (out / "stitches.jsonl").open("w")
     try:
+        if tools is not None:
+            s.tools.update(tools.tools)
+            s.tool_calibrations.update(tools.tool_reports)
         prepare(s, setup, out / "robot_cell")
         reg = {a: registration_error(s, a) for a in s.roles.holders}
 

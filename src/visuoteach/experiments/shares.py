@@ -11,7 +11,6 @@ from pathlib import Path
 from visuoteach.experiments.session import Session
 from visuoteach.experiments.stitches import SewingConfig, SewingResult, StitchHook, StitchOutcome, run_stitches
 from visuoteach.learn.task import TaskModel
-from visuoteach.vision.camera import StereoRig
 
 __all__ = ["merge_results", "run_stitches_fresh", "run_stitches_shared", "stitch_shares"]
 
@@ -21,24 +20,24 @@ ProgressFn = Callable[[str], None]
 def run_stitches_fresh(
     spec,
     camera_config,
-    rig: StereoRig,
+    calibration,
     registrations: Mapping,
     model_path: str | Path,
     config: SewingConfig,
     progress: ProgressFn | None = None,
     world=None,
-    stamps=None,
 ) -> SewingResult:
-    """:func:`run_stitches` on a session of its own: the cell of ``spec`` built afresh, given the rig and
-    the robots' registrations of a session of the same cell (a worker process's share of a run's stitches,
-    :mod:`visuoteach.experiments.worker`).
+    """:func:`run_stitches` on a session of its own: the cell of ``spec`` built afresh, given the calibration
+    (rig, stamp delay, tools) and the robots' registrations of a session of the same cell (a worker
+    process's share of a run's stitches, :mod:`visuoteach.experiments.worker`).
 
     Parameters
     ----------
     spec : CellSpec
         The robots cell's spec, as the calibrated session's (same seed: the same as-built errors).
     camera_config : CameraConfig
-    rig : StereoRig
+    calibration : CellCalibration
+        The calibrated session's (:meth:`~visuoteach.experiments.session.Session.calibration`).
     registrations : mapping of str to RobotRegistration
         At least arms A and B.
     model_path : path
@@ -47,18 +46,11 @@ def run_stitches_fresh(
         Its ``first`` and ``stitches`` choose the share.
     world : World, optional
         The error sources ``spec`` and ``camera_config`` were made with (the calibrated session's).
-    stamps : StampCorrection, optional
-        The calibrated session's estimate of the cameras' stamp delay.
     """
     from visuoteach.experiments.session import open_session
-    from visuoteach.vision.stamps import CorrectedFrames
 
-    session = open_session(spec, camera_config, world)
-    if stamps is not None:
-        session.camera = CorrectedFrames(session.camera, stamps)
-        session.stamp_correction = stamps
+    session = calibration.apply(open_session(spec, camera_config, world))
     try:
-        session.rig = rig
         session.registrations = dict(registrations)
         return run_stitches(session, TaskModel.load(model_path), config, progress=progress)
     finally:
@@ -136,7 +128,7 @@ def run_stitches_shared(
     parts: dict[str, list[SewingResult]] = {"variance": [], "constant": []}
     pool = Worker() if w_sched or w_const else None
     jobs: list = []
-    fresh = (spec, camera_config, session.rig, session.registrations, model_path)
+    fresh = (spec, camera_config, session.calibration(), session.registrations, model_path)
     world = getattr(session.harness, "world", None)
     shares = [
         ("constant", const_cfg, const_cfg.first + constant_stitches - w_const, w_const),
@@ -145,7 +137,7 @@ def run_stitches_shared(
     for kind, base, first, n in shares:
         for k in range(first, first + n, chunk):
             c = dataclasses.replace(base, first=k, stitches=min(chunk, first + n - k), fault=None)
-            jobs.append((kind, pool.submit(run_stitches_fresh, *fresh, c, report, world, session.stamp_correction)))
+            jobs.append((kind, pool.submit(run_stitches_fresh, *fresh, c, report, world)))
 
     def say(text: str) -> None:
         beside = pool.latest() if pool is not None else None

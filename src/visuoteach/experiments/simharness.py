@@ -26,6 +26,7 @@ from visuoteach.sim.cell import Cell
 from visuoteach.sim.sewing_check import SewingTolerances, StitchResult, check_stitch
 from visuoteach.sim.world import World
 from visuoteach.vision.camera import StereoRig
+from visuoteach.vision.frames import Frame, StereoFrame
 
 __all__ = ["SimHarness"]
 
@@ -215,6 +216,35 @@ class SimHarness:
     def calibration_views(self, n: int, seed: int = 0) -> CalibrationViews:
         """The cell's chessboard shown to the cameras at ``n`` poses (rendered pairs)."""
         return self.camera.calibration_views(n, seed=seed)
+
+    def tool_views(self, tool: str, n: int, seed: int = 0) -> list[StereoFrame]:
+        """Stereo pairs of one of the cell's tools, as made, turned by hand before the same rig (the input
+        of its layout calibration, :func:`~visuoteach.vision.toolcal.calibrate_tool`).
+
+        A tool is calibrated before it is mounted: the pairs are rendered in the demonstration variant of
+        this cell (the same rig, camera settings and tools as made, the drivers hand-held and the mandrel
+        on its stand) by :func:`~visuoteach.sim.toolviews.tool_views`, ``n`` pairs of one slow turn."""
+        from visuoteach.sim import SimCamera, build_cell
+        from visuoteach.sim.layout import sewing_cell
+        from visuoteach.sim.toolviews import tool_views
+
+        spec = self.cell.spec
+        hand = dataclasses.replace(
+            sewing_cell("demonstration", seed=spec.seed, tools_path=spec.tools_path, robots=spec.robots),
+            rig=spec.rig,
+            board=spec.board,
+            tool_errors=spec.tool_errors,
+        )
+        camera = SimCamera(build_cell(hand), self.camera.config, streaming=False)
+        try:
+            views = tool_views(camera, tool, n, seed)
+        finally:
+            camera.close()
+        period = 1.0 / self.camera.rate_hz
+        return [
+            StereoFrame(Frame(a, k * period, k * period), Frame(b, k * period, k * period), k)
+            for k, (a, b) in enumerate(zip(views.left, views.right, strict=True))
+        ]
 
     def T_cam_world(self) -> NDArray[np.float64]:
         """The world in the true left camera frame."""

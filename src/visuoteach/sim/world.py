@@ -20,7 +20,9 @@ robots    a KUKA LBR under FRI position control: servo bandwidth, acceleration a
           a distribution rather than scaled to a target (:meth:`~visuoteach.sim.dynamics.RobotWorld.
           realistic`)
 tools     the marker prisms as printed and glued: each face off the tool file by about 0.3 mm and
-          0.5 deg (:mod:`visuoteach.sim.toolerrors`)
+          0.5 deg (:mod:`visuoteach.sim.toolerrors`); the set-up then measures each tool's layout from
+          48 stereo pairs of it turned by hand (:func:`~visuoteach.experiments.session.calibrate_tools`,
+          ``visuoteach calibrate-tool``'s code) before the robots hold them
 person    the simulated person's spread calibrated to the real demonstrations (dVRK, RoboTasks), who
           plans the stitch from the slots as seen and sometimes fails and redoes it
           (:meth:`~visuoteach.sim.demonstrator.DemonstratorConfig.realistic`)
