@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from visuoteach.control._so3 import pose_inv, rot_exp, rot_log
-from visuoteach.control.kalman import PAPER_Q, PAPER_R, DualRateKalman, noise_from_mm_rad
+from visuoteach.control.kalman import OFFSET_DRIFT, PAPER_Q, PAPER_R, DualRateKalman, noise_from_mm_rad
 from visuoteach.errors import InvalidInputError
 from visuoteach.geometry import se3
 from visuoteach.vision.records import ToolPose
@@ -273,3 +273,78 @@ def test_prediction_carries_the_estimate_by_the_robot_motion(rng):
         kf.predict(k * 1e-3, T_bt[k])
     np.testing.assert_allclose(kf.T_cam_tool, T0 @ se3.inv(T_bt[0]) @ T_bt[-1], atol=1e-12)
     np.testing.assert_allclose(kf.P, PAPER_R + PAPER_Q * 4.9, rtol=1e-12)
+
+
+# -- the drifting offset -----------------------------------------------------------------------------------
+def _drifting_scene(rng, latency_s=0.1, duration_s=4.0, noise_mm=0.05):
+    """The robot's kinematic offset drifts as the arm moves (its error is a function of its posture): here a
+    base-side error whose translation moves 3 mm/s one way, then the other; frames 100 ms late."""
+    t = np.arange(int(duration_s * 1000)) * 1e-3
+    p = np.stack([0.05 * np.sin(np.pi * t / 2), 0.02 * t, 0.01 * np.cos(np.pi * t / 2)], axis=1)
+    T_bt = se3.from_rotvec(np.tile([0.1, 0.2, -0.1], (len(t), 1)), p + np.array([0.4, 0.0, 0.3]))
+    T_cam_base = se3.from_rotvec([2.0, 0.3, -0.4], [0.1, 0.05, 1.0])
+    drift = np.stack([3e-3 * (duration_s / np.pi) * np.sin(np.pi * t / duration_s), -1e-3 * t, 0 * t], axis=1)
+    T_true = se3.make(T_cam_base[:3, :3] @ T_bt[:, :3, :3], (T_cam_base @ T_bt)[:, :3, 3] + drift)
+    frames = []
+    for k in range(0, len(t), 33):
+        if t[k] + latency_s <= t[-1]:
+            Z = T_true[k].copy()
+            Z[:3, 3] += rng.normal(scale=noise_mm * 1e-3, size=3)
+            frames.append((t[k] + latency_s, t[k], Z))
+    return t, T_bt, T_true, T_cam_base, frames
+
+
+def test_modelling_the_offsets_drift_removes_the_latency_lag(rng):
+    """The paper's filter carries the offset a frame measured 100 ms ago to now, so an offset that moves
+    3 mm/s is estimated ~0.3 mm behind; with the drift's rate in the state the lag is gone."""
+    t, T_bt, T_true, T_cam_base, frames = _drifting_scene(rng)
+    R = noise_from_mm_rad(0.0025, 1e-6)
+    err = {}
+    for drift in (None, OFFSET_DRIFT):
+        kf = DualRateKalman(noise_from_mm_rad(0.001, 1e-8), R, drift=drift)
+        est = _run(kf, t, T_bt, frames, T_cam_base @ T_bt[0])
+        err[drift is not None] = float(se3.translation_distance(est, T_true)[1000:].mean())
+    assert err[False] > 0.25e-3
+    # What is left is vision's noise (0.09 mm per frame) through the rate's extrapolation over the latency.
+    assert err[True] < 0.15e-3 and err[True] < err[False] / 2
+    assert kf.drift_rate.shape == (6,) and np.all(np.isfinite(kf.drift_rate))
+
+
+def test_the_drifting_filter_matches_filterpy_with_zero_latency(rng):
+    """Translation with a fixed orientation and frames without latency: the 12-state filter (offset and its
+    rate) is linear, and equals filterpy's with F = [[I, dt I], [0, I]] and the white-noise-acceleration Q."""
+    dt, n = 1.0 / 30.0, 120
+    Q = noise_from_mm_rad([0.01, 0.02, 0.01], [1e-6, 1e-6, 1e-6])
+    R = noise_from_mm_rad([0.04, 0.03, 0.05], [1e-6, 1e-6, 1e-6])
+    D = np.diag([2e-5, 1e-5, 3e-5, 1e-4, 1e-4, 1e-4])
+    t = np.arange(n) * dt
+    p_bt = np.stack([0.05 * np.sin(t), 0.03 * t, 0.02 * np.cos(2 * t)], axis=1)
+    R_bt = np.broadcast_to(Rotation.from_rotvec([0.1, 0.5, -0.3]).as_matrix(), (n, 3, 3))
+    Rcb = Rotation.from_rotvec([0.3, -0.2, 1.1]).as_matrix()
+    T_bt = se3.make(R_bt, p_bt)
+    T_kin = se3.make(Rcb, [0.1, 0.2, 0.9]) @ T_bt
+    Z = T_kin.copy()
+    Z[:, :3, 3] += np.outer(t, [2e-3, -1e-3, 0.5e-3]) + rng.normal(size=(n, 3)) * np.sqrt(np.diag(R)[:3])
+    kf = DualRateKalman(Q, R, q_period_s=dt, drift=D)
+    kf.predict(t[0], T_bt[0])
+    kf.reset(T_kin[0], R)
+    oracle = KalmanFilter(dim_x=12, dim_z=6, dim_u=12)
+    oracle.F = np.block([[np.eye(6), dt * np.eye(6)], [np.zeros((6, 6)), np.eye(6)]])
+    oracle.H = np.hstack([np.eye(6), np.zeros((6, 6))])
+    oracle.B = np.eye(12)
+    oracle.Q = np.block([[Q + D * dt**3 / 3, D * dt**2 / 2], [D * dt**2 / 2, D * dt]])
+    oracle.R = R.copy()
+    oracle.x = np.concatenate([T_kin[0, :3, 3], np.zeros(9)]).reshape(12, 1)
+    oracle.P = np.block([[R, np.zeros((6, 6))], [np.zeros((6, 6)), 0.5 * D]])
+    for k in range(1, n):
+        kf.predict(t[k], T_bt[k])
+        u = np.zeros(12)
+        u[:3] = Rcb @ (p_bt[k] - p_bt[k - 1])
+        oracle.predict(u=u.reshape(12, 1))
+        assert kf.update(t[k], Z[k])
+        oracle.update(np.concatenate([Z[k, :3, 3], np.zeros(3)]).reshape(6, 1))
+        np.testing.assert_allclose(kf.T_cam_tool[:3, 3], oracle.x[:3, 0], atol=1e-12)
+        np.testing.assert_allclose(kf.drift_rate[:3], oracle.x[6:9, 0], atol=1e-10)
+        np.testing.assert_allclose(kf.P, oracle.P[:6, :6], rtol=1e-9, atol=1e-18)
+    np.testing.assert_allclose(kf.T_cam_tool[:3, :3], T_kin[-1, :3, :3], atol=1e-12)
+    assert abs(kf.drift_rate[0] - 2e-3) < 1e-3  # it found the offset's 2 mm/s

@@ -131,6 +131,33 @@ def test_task_start_puts_each_tool_at_its_first_reference_pose_with_joint_7_room
         assert r.joint_limits[6, 0] < q[6] + roll[0] and q[6] + roll[1] < r.joint_limits[6, 1]
 
 
+def test_the_registered_start_is_used_or_the_plan_kept_with_its_reason(robots, learnt):
+    from visuoteach.experiments.postures import registered_start_q
+
+    ref = task_reference(learnt[1], {"driver_a": "A", "driver_b": "B"})
+    lay, r = robots.layout, robots.robots["A"]
+    grasp = nominal_grasp(robots.needle)
+    roll = flange_roll_range(ref, "A", r.T_ee_tool, grasp)
+    q_plan = task_start_q(r, ref, grasp, lay.home("A"), roll, lay.T_world_base["A"], lay.T_world_task)
+    # The task frame in the camera where the layout puts it, through A's registration.
+    T_cam_base = robots.T_cam_base("A")
+    T_cam_task = T_cam_base @ se3.inv(lay.T_world_base["A"]) @ lay.T_world_task
+    # The task frame 2 mm off where the layout puts it: a small move of the planned posture.
+    shifted = T_cam_task @ se3.make(t=[0.002, 0.0, 0.0])
+    q, how = registered_start_q(r, ref, grasp, q_plan, T_cam_base, r.T_ee_tool, shifted)
+    assert how == "registered" and 0 < np.max(np.abs(q - q_plan)) < 0.1
+    tr = next(t for t in ref.primitives[0].tracks if t.robot == "A")
+    T_want = (
+        se3.inv(T_cam_base)
+        @ shifted
+        @ (tr.T_frame_target[0] if tr.target == "tool" else tr.T_frame_target[0] @ se3.inv(grasp))
+    )
+    assert se3.translation_distance(r.forward_kinematics(q) @ r.T_ee_tool, T_want) < 1e-4
+    # Two metres off: out of reach, the plan is kept and the reason named.
+    q, how = registered_start_q(r, ref, grasp, q_plan, T_cam_base, r.T_ee_tool, T_cam_task @ se3.make(t=[2.0, 0, 0]))
+    assert np.array_equal(q, q_plan) and how.startswith("planned (") and "reach" in how
+
+
 @pytest.fixture(scope="module")
 def one_stitch(robots, learnt):
     return run_stitches(robots, learnt[1], SewingConfig(stitches=1, seed=3, measure_grasp=True))
@@ -144,6 +171,9 @@ def test_a_stitch_reports_success_or_a_reason(one_stitch):
         assert st.detail
     assert st.seeds == {"stitch": [3, 0]}
     assert st.grasp_source == "vision", st.grasp_source  # A showed the needle to the cameras
+    assert set(st.start_postures) == {"A", "B"} and all(
+        h.startswith(("registered", "planned (")) for h in st.start_postures.values()
+    )
     assert np.isfinite(st.cycle_time_s) and st.cycle_time_s > 0
 
 

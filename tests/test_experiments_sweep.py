@@ -31,7 +31,10 @@ def test_wilson_interval_against_its_closed_form():
 
 
 def _cell(seed, successes, stitches, servo_mm, flagged=False):
-    per = [{"success": i < successes, "reason": None if i < successes else "collision"} for i in range(stitches)]
+    per = [
+        {"index": i, "success": i < successes, "reason": None if i < successes else "collision"}
+        for i in range(stitches)
+    ]
     return {
         "seed": seed, "successes": successes, "stitches": stitches, "per_stitch": per, "task1_servo_mm": servo_mm,
         "task1_servo_deg": 0.2, "task1_open_loop_mm": 3.0, "task1_servo_x2_mm": 0.7,
@@ -48,6 +51,9 @@ def test_the_summary_counts_stitches_over_cells_and_names_flagged_registrations(
     assert s["task1"]["servo_mm_mean"] == pytest.approx(0.4) and s["task1"]["servo_mm_max"] == pytest.approx(0.5)
     assert s["task1"]["cells_without_a_servo_figure"] == [3]
     assert list(s["registrations_flagged"]) == ["2"]
+    assert s["start_postures_planned"] == []
+    cells[0]["per_stitch"][3]["start_postures"] = {"A": "registered", "B": "planned (out of reach)"}
+    assert summarise_cells(cells)["start_postures_planned"] == ["cell 1 stitch 3 robot B: planned (out of reach)"]
 
 
 def test_each_cell_runs_the_main_job_with_its_own_seed():

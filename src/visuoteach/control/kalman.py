@@ -16,6 +16,20 @@ F = H = I as in Huang et al. (2017), Sec. IV-C. Two rates:
   its stamps are corrected by the measured delay first (:mod:`visuoteach.control.latency`).
   ``K = P (P + R)^-1``, ``x += K y``, ``P = (I - K) P`` (the paper prints a plus sign: a typo).
 
+**A drifting offset** (``drift``, off by default: the paper's filter). What vision corrects is the offset
+between the robot's kinematic pose and the true one, ``O = T_cam_tool @ inv(T_base_tool)``, and the filter
+above carries the offset measured at ``t_L`` unchanged to ``t``. But the offset is the arm's kinematic
+error, a function of its posture: along a motion it changes, and the estimate then lags it by the
+camera's latency. Measured on the simulated cell (Task 1, development seed 4242, the true rig): the
+offset moved 3.2 mm in 2.7 s, vision's poses erred by 0.05 mm, and the paper's filter's estimate by
+0.28 mm, the offset of 100-150 ms before. With ``drift`` the state also holds the offset's rate ``r``
+(6, in the error coordinates, per second), a constant-velocity model: the estimate moves by ``r (t -
+t_post)`` between updates, and a frame captured at ``t_L`` is compared with the estimate taken back by
+``r (t - t_L)`` (``H = [I, -(t - t_L) I]``), so the latency no longer turns the offset's motion into a lag.
+``drift`` is the rate's random-walk intensity (its variance grows by ``drift`` per second); the process
+noise of the pair is the discretised white-noise-acceleration model, ``Q dt / q_period_s`` on the offset
+added to ``D [[dt^3/3, dt^2/2], [dt^2/2, dt]]``.
+
 The history of robot poses needed to look up ``T_base_tool(t_L)`` is bounded (``history_s``); a frame
 captured before the oldest entry, after the newest, or not after the previous accepted frame is rejected
 and counted in :attr:`DualRateKalman.rejected`.
@@ -36,7 +50,7 @@ from visuoteach.control._so3 import pose_inv, rot_exp, rot_log
 from visuoteach.errors import InvalidInputError
 from visuoteach.vision.records import ToolPose
 
-__all__ = ["PAPER_Q", "PAPER_R", "DualRateKalman", "noise_from_mm_rad"]
+__all__ = ["OFFSET_DRIFT", "PAPER_Q", "PAPER_R", "DualRateKalman", "noise_from_mm_rad"]
 
 
 def noise_from_mm_rad(position_mm2: ArrayLike, rotation_rad2: ArrayLike) -> NDArray[np.float64]:
@@ -64,6 +78,11 @@ def noise_from_mm_rad(position_mm2: ArrayLike, rotation_rad2: ArrayLike) -> NDAr
 # The paper's Q and R (Sec. V), read as variances in mm^2 and rad^2, converted to SI once, here.
 PAPER_Q = noise_from_mm_rad(0.25, 0.02)
 PAPER_R = noise_from_mm_rad(0.35, 0.04)
+
+# The offset rate's random-walk intensity for the sewing cell's arms (``drift``): along Task 1's approach the
+# offset moved 3.2 mm in 2.7 s, its rate of 1-3 mm/s changing sign within a second (development seed 4242),
+# so (3 mm/s)^2 per second; the rotation (0.6 deg/s)^2 per second.
+OFFSET_DRIFT = np.diag([1e-5, 1e-5, 1e-5, 1e-4, 1e-4, 1e-4])
 
 _EYE6 = np.eye(6)
 
@@ -94,6 +113,9 @@ class DualRateKalman:
         How far back robot poses are kept for latency compensation (s).
     compensate_latency : bool
         Use ``z_hat``; False treats a delayed frame as if it were current (the uncompensated baseline).
+    drift : ndarray, shape (6, 6), optional
+        Model the offset's rate (see the module docstring): its random-walk intensity (variance per second
+        of the rate, (m/s)^2/s and (rad/s)^2/s). None: the paper's filter (F = H = I).
 
     Attributes
     ----------
@@ -112,11 +134,15 @@ class DualRateKalman:
         q_period_s: float = 1.0 / 30.0,
         history_s: float = 0.5,
         compensate_latency: bool = True,
+        drift: ArrayLike | None = None,
     ) -> None:
         if not (q_period_s > 0 and history_s > 0):
             raise InvalidInputError("DualRateKalman: q_period_s and history_s must be positive")
         self.Q = _check_cov(PAPER_Q if Q is None else Q, "Q")
         self.R = _check_cov(PAPER_R if R is None else R, "R")
+        #: The offset rate's random-walk intensity, or None (the paper's filter).
+        self.drift = None if drift is None else _check_cov(drift, "drift")
+        self._r = np.zeros(6)  # the offset's rate (drift only)
         self._Q_rate = self.Q / q_period_s
         self.q_period_s = float(q_period_s)
         self.history_s = float(history_s)
@@ -128,7 +154,7 @@ class DualRateKalman:
         # Likewise P = P_post + Q_rate (t - t_post) is evaluated when needed. Same filter, O(1) per tick.
         self._O = np.eye(4)
         self._T_pending: NDArray[np.float64] | None = None
-        self._P_post = self.R.copy()
+        self._P_post = self._full(self.R.copy())
         self._t_post = -math.inf
         self._initialised = False
         self._t = -math.inf
@@ -151,14 +177,43 @@ class DualRateKalman:
         """The current estimate of ``T_cam_tool``, shape (4, 4) (a new array)."""
         if self._h1 == self._h0:
             return np.eye(4) if self._T_pending is None else self._T_pending.copy()
-        return self._O @ self._hT[self._h1 - 1]
+        T = self._O @ self._hT[self._h1 - 1]
+        if self.drift is not None and self._t_post > -math.inf:
+            T = _moved(T, self._r * (self._t - self._t_post))
+        return T
 
     @property
     def P(self) -> NDArray[np.float64]:
-        """The error covariance now, shape (6, 6) (m^2, rad^2; a new array)."""
+        """The pose's error covariance now, shape (6, 6) (m^2, rad^2; a new array)."""
+        return self._P_now()[:6, :6].copy()
+
+    @property
+    def drift_rate(self) -> NDArray[np.float64]:
+        """The offset's estimated rate ``[dp/dt (m/s, camera frame), dtheta/dt (rad/s, tool frame)]`` (zeros
+        without ``drift``)."""
+        return self._r.copy()
+
+    def _P_now(self) -> NDArray[np.float64]:
+        """The full error covariance (6x6, or 12x12 with the drift's rate) predicted to the latest time."""
         if self._t_post == -math.inf:
             return self._P_post.copy()
-        return self._P_post + self._Q_rate * (self._t - self._t_post)
+        dt = self._t - self._t_post
+        if self.drift is None:
+            return self._P_post + self._Q_rate * dt
+        F = np.eye(12)
+        F[:6, 6:] = dt * _EYE6
+        D = self.drift
+        Qd = np.block([[self._Q_rate * dt + D * dt**3 / 3.0, D * dt**2 / 2.0], [D * dt**2 / 2.0, D * dt]])
+        return F @ self._P_post @ F.T + Qd
+
+    def _full(self, P: NDArray[np.float64]) -> NDArray[np.float64]:
+        """A pose covariance with the drift's rate block appended (its prior: half a second of random walk)."""
+        if self.drift is None:
+            return P
+        out = np.zeros((12, 12))
+        out[:6, :6] = P
+        out[6:, 6:] = self.drift * 0.5
+        return out
 
     @property
     def t(self) -> float:
@@ -170,7 +225,8 @@ class DualRateKalman:
         T = np.asarray(T_cam_tool, dtype=float)
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):
             raise InvalidInputError("DualRateKalman.reset: T_cam_tool must be a finite 4x4 pose")
-        self._P_post = self.R.copy() if P is None else _check_cov(P, "P")
+        self._P_post = self._full(self.R.copy() if P is None else _check_cov(P, "P"))
+        self._r = np.zeros(6)
         if self._h1 > self._h0:
             self._O = T @ pose_inv(self._hT[self._h1 - 1])
             self._t_post = self._t
@@ -277,9 +333,12 @@ class DualRateKalman:
         T_bt_now = self._hT[self._h1 - 1]
         if not self._initialised:
             self._O = np.asarray(z, dtype=float) @ pose_inv(T_bt_now)
-            self._P_post = np.array(Rm, dtype=float)
+            self._P_post = self._full(np.array(Rm, dtype=float))
             self._t_post = self._t
             self._initialised = True
+            return True
+        if self.drift is not None:
+            self._update_drifting(z, Rm, T_bt_now, self._t - t_capture if self.compensate_latency else 0.0)
             return True
         T = self._O @ T_bt_now
         y = np.empty(6)
@@ -296,6 +355,26 @@ class DualRateKalman:
         self._P_post = 0.5 * (P + P.T)
         self._t_post = self._t
         return True
+
+    def _update_drifting(self, z, Rm, T_bt_now, tau: float) -> None:
+        """The update with the offset's rate (module docstring): ``z`` against the estimate taken back by
+        the rate over ``tau``, the time since the frame was exposed."""
+        T = self.T_cam_tool
+        back = _moved(T, -self._r * tau)
+        y = np.empty(6)
+        y[:3] = z[:3, 3] - back[:3, 3]
+        y[3:] = rot_log(back[:3, :3].T @ z[:3, :3])
+        P = self._P_now()
+        H = np.hstack([_EYE6, -tau * _EYE6])
+        PHt = P @ H.T
+        K = np.linalg.solve(H @ PHt + Rm, PHt.T).T
+        dx = K @ y
+        T = _moved(T, dx[:6])
+        self._r = self._r + dx[6:]
+        self._O = T @ pose_inv(T_bt_now)
+        P = (np.eye(12) - K @ H) @ P
+        self._P_post = 0.5 * (P + P.T)
+        self._t_post = self._t
 
     def update_tool_pose(self, pose: ToolPose, *, use_covariance: bool = False) -> bool:
         """:meth:`update` from a vision record; a lost pose is ignored (returns False, not counted).
@@ -314,3 +393,11 @@ class DualRateKalman:
             J[3:, 3:] = np.eye(3)
             R = J @ pose.covariance @ J.T
         return self.update(pose.t, T, R)
+
+
+def _moved(T: NDArray[np.float64], d: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``T`` moved by an error-coordinate step ``d = [dp (camera frame), dtheta (about T's frame)]``."""
+    out = np.array(T, dtype=float)
+    out[:3, 3] += d[:3]
+    out[:3, :3] = out[:3, :3] @ rot_exp(np.asarray(d[3:], dtype=float))
+    return out

@@ -148,25 +148,33 @@ def registered_start_q(
     T_ee_tool: NDArray[np.float64],
     T_cam_task: NDArray[np.float64],
     max_step_rad: float = 0.5,
-) -> NDArray[np.float64]:
+) -> tuple[NDArray[np.float64], str]:
     """A planned start posture (:func:`task_start_q`, through the rough layout) moved onto the measured
     frames: the joint positions, solved from ``q_plan`` on the robot's own model, that put its tool at its
     first reference pose through its registration ``T_cam_base``, its mount ``T_ee_tool`` and the task
     frame's measured pose ``T_cam_task``. The layout is rough (a cell file's base poses; the simulated
     arms' nominal bases): at cell seed 1000 its start put the needle's tip 30 mm from the reference's first
-    pose, inside the mandrel's wall, and the approach swept it through the wall on every stitch. ``q_plan``
-    when the pose is out of reach, or when the solution leaves the planned branch (a joint more than
-    ``max_step_rad`` away: the plan's margins would no longer hold)."""
+    pose, inside the mandrel's wall, and the approach swept it through the wall on every stitch.
+
+    Returns the posture and how it was found: ``"registered"``, or ``"planned (why)"`` where ``q_plan`` is
+    kept because the pose is out of reach or the solution leaves the planned branch (a joint more than
+    ``max_step_rad`` away: the plan's margins would no longer hold). The stitch reports it
+    (:attr:`~visuoteach.experiments.stitches.StitchOutcome.start_postures`): the approach then starts
+    from the layout's posture, which may be far from the reference's first pose."""
     q_plan = np.asarray(q_plan, dtype=float)
     T = _first_tool_pose(reference, robot.name, grasp)
     if T is None:
-        return q_plan
+        return q_plan, "planned (the robot does not move in the task)"
     T_base_ee = se3.inv(T_cam_base) @ T_cam_task @ T @ se3.inv(T_ee_tool)
     try:
         q = robot.inverse_kinematics(T_base_ee, q_plan)
-    except (JointLimitError, UnreachableError):
-        return q_plan
-    return q if float(np.max(np.abs(q - q_plan))) <= max_step_rad else q_plan
+    except (JointLimitError, UnreachableError) as exc:
+        return q_plan, f"planned (the registered start is out of reach: {exc})"
+    step = float(np.max(np.abs(q - q_plan)))
+    if step > max_step_rad:
+        j = int(np.argmax(np.abs(q - q_plan)))
+        return q_plan, f"planned (the registered start moves joint {j + 1} by {step:.2f} rad off the planned branch)"
+    return q, "registered"
 
 
 class StartPostureError(TaskRefused):

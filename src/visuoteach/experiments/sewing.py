@@ -159,6 +159,7 @@ def stitch_json(st: StitchOutcome) -> dict:
         "grasp_offset_rad": list(st.grasp_offset_rad),
         "grasp_source": st.grasp_source,
         "max_tracking_error_m": st.max_tracking_error_m,
+        "start_postures": st.start_postures,
         "check": None
         if c is None
         else {

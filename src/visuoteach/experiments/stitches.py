@@ -26,7 +26,7 @@ check, :func:`~visuoteach.sim.check_stitch`); an executor abort fails the stitch
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -90,12 +90,15 @@ def executor_settings(config: SewingConfig, camera_rate_hz: float) -> dict:
     and at 0 frames the approach ended before vision had looked: the servo error jumped when vision's
     frames came in, and a stitch in the worker test diverged where it should have lost tracking)."""
     from visuoteach.control.executor import SafetyConfig
+    from visuoteach.control.kalman import OFFSET_DRIFT
 
     kw = dict(config.executor_kwargs)
     kw.setdefault("safety", SafetyConfig(camera_period_s=1.0 / camera_rate_hz))
     kw.setdefault("limits", SEWING_SERVO_LIMITS)
     kw.setdefault("jaw_wait_s", SEWING_JAW_WAIT_S)
     kw.setdefault("approach_min_frames", 3)
+    if config.offset_drift:
+        kw.setdefault("kalman_kwargs", {"drift": OFFSET_DRIFT})
     return kw
 
 
@@ -146,6 +149,10 @@ class SewingConfig:
         grasp is assumed (the ideal world's reference). The demonstrations must have been recorded the same
         way (:func:`~visuoteach.experiments.demonstrations.record_demonstrations`): the learnt needle path
         is the tracked driver's through the recorded grasp.
+    offset_drift : bool
+        The servo's filters model the drift of each arm's kinematic offset
+        (:class:`~visuoteach.control.kalman.DualRateKalman`'s ``drift``,
+        :data:`~visuoteach.control.kalman.OFFSET_DRIFT`); False: the paper's filter.
     """
 
     stitches: int = 8
@@ -160,6 +167,7 @@ class SewingConfig:
     fault: Fault | None = None
     executor_kwargs: dict = field(default_factory=dict)
     measure_grasp: bool = True
+    offset_drift: bool = False
 
     def __post_init__(self) -> None:
         if self.stitches < 1 or self.first < 0:
@@ -198,6 +206,10 @@ class StitchOutcome:
         None where nothing judges it (a real cell: no ground truth; :attr:`judged`).
     max_tracking_error_m : dict of str to float
         Per robot, the largest servo error over the primitives.
+    start_postures : dict of str to str
+        Per holder, how its start posture was found: ``"registered"`` (through its registration and the
+        measured task frame) or ``"planned (why)"`` (the layout's, kept:
+        :func:`~visuoteach.experiments.postures.registered_start_q`).
     """
 
     index: int
@@ -213,6 +225,7 @@ class StitchOutcome:
     grasp_source: str
     check: StitchResult | None
     max_tracking_error_m: dict[str, float]
+    start_postures: dict[str, str] = field(default_factory=dict)
 
     @property
     def judged(self) -> bool:
@@ -407,7 +420,9 @@ def _stitch(session: Session, harness, tap, source, plan: _Plan, cfg: SewingConf
         where = f"measuring the {roles.task_frame} (holders at home)"
         return _failed(i, pair, cfg, "tracking lost", str(exc), where, (float("nan"), float("nan")), ""), [], []
     T_cam_slot = T_cam_mandrel @ session.design.T_mandrel_stitch(pair) @ se3.inv(session.design.T_mandrel_stitch(0))
-    q_start = harness.start_postures(_registered_starts(session, plan, T_cam_slot), plan.rolls)
+    starts = _registered_starts(session, plan, T_cam_slot)
+    q_start = harness.start_postures({r: q for r, (q, _) in starts.items()}, plan.rolls)
+    how = {r: h for r, (_, h) in starts.items()}
     for robot in roles.holders:
         go_to(robots[robot], clock, q_start[robot])
     robots[roles.robot_of(holder)].set_jaw(True)
@@ -435,12 +450,13 @@ def _stitch(session: Session, harness, tap, source, plan: _Plan, cfg: SewingConf
     truth = harness.truth_stop()
     jaw_events = [ToolEvent(t, roles.holders[r], st) for t, r, st in jaws]
     check = harness.judge(truth, jaw_events, pair, cfg.tolerances)
-    return _judged(i, pair, prim_out, check, cfg, offset, grasp_source), results, list(truth or [])
+    outcome = replace(_judged(i, pair, prim_out, check, cfg, offset, grasp_source), start_postures=how)
+    return outcome, results, list(truth or [])
 
 
-def _registered_starts(session: Session, plan: _Plan, T_cam_slot) -> dict[str, NDArray[np.float64]]:
+def _registered_starts(session: Session, plan: _Plan, T_cam_slot) -> dict[str, tuple[NDArray[np.float64], str]]:
     """The holders' planned start postures moved onto their registrations and the task frame measured
-    for this stitch (:func:`~visuoteach.experiments.postures.registered_start_q`)."""
+    for this stitch, each with how it was found (:func:`~visuoteach.experiments.postures.registered_start_q`)."""
     roles = session.roles
     q = {}
     for robot, tool in roles.holders.items():

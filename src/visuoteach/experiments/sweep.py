@@ -123,6 +123,7 @@ def _cell_line(seed: int, run_dir: Path) -> dict:
     stitches = [
         {k: st.get(k) for k in ("index", "pair", "success", "reason", "failed_primitive", "detail", "grasp_source")}
         | {"min_clearance_m": (st.get("check") or {}).get("min_clearance_m")}
+        | {"start_postures": st.get("start_postures", {})}
         for st in sew["per_stitch"]
     ]
     return {
@@ -179,6 +180,13 @@ def summarise_cells(cells: Sequence[dict]) -> dict:
             "cells_without_a_servo_figure": [c["seed"] for c in cells if not math.isfinite(c["task1_servo_mm"])],
         },
         "registrations_flagged": {s: f for s, f in flagged.items() if f},
+        "start_postures_planned": [
+            f"cell {c['seed']} stitch {st['index']} robot {r}: {how}"
+            for c in cells
+            for st in c["per_stitch"]
+            for r, how in (st.get("start_postures") or {}).items()
+            if how != "registered"
+        ],
     }
 
 

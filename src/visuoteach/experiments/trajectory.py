@@ -31,6 +31,7 @@ from dtaidistance import dtw_ndim
 from numpy.typing import NDArray
 
 from visuoteach.control.executor import ExecutionResult, Executor
+from visuoteach.control.kalman import OFFSET_DRIFT
 from visuoteach.control.noise import FilterNoise, estimate_filter_noise
 from visuoteach.control.pbvs import ServoLimits
 from visuoteach.control.reference import PrimitiveReference, TaskReference, ToolTrack
@@ -92,6 +93,15 @@ class TrajectoryConfig:
         ``approach_min_frames``): the first trial after a registration starts at the reference's first
         pose, so its approach is shorter than the camera's latency and would otherwise start tracking on
         the registration's prior (a 3 mm, 1.7 deg error at the start of that trial's track).
+    offset_drift : bool
+        The servo's filter models the drift of the arm's kinematic offset
+        (:class:`~visuoteach.control.kalman.DualRateKalman`'s ``drift``,
+        :data:`~visuoteach.control.kalman.OFFSET_DRIFT`); False (the default): the paper's filter. On the
+        ideal world's development cells 4242, 23, 3 and 0, whose arms err by the paper's 5 mm, it took
+        Task 1's servo error from 0.53, 0.47, 0.22 and 0.38 mm to 0.41, 0.38, 0.21 and 0.34 mm; on the
+        realistic world's development cell 7, whose drawn arm errors leave 0.5 mm, from 0.32 to 0.36 mm
+        (the rate's noise through a 100-170 ms latency outweighs a drift that small). Off until its
+        intensity is measured per cell rather than fixed.
     """
 
     trials: int = 5
@@ -106,6 +116,7 @@ class TrajectoryConfig:
     servo_gain: float = 20.0
     measure_filter_noise: bool = True
     approach_min_frames: int = 3
+    offset_drift: bool = False
 
     def __post_init__(self) -> None:
         if self.trials < 1 or not self.speeds or min(self.speeds) <= 0:
@@ -337,7 +348,11 @@ def run_trajectory_trials(
     def run(
         servo: bool, speed: float, registration: str, noise: FilterNoise | None = None
     ) -> tuple[TrialResult, NDArray[np.float64], ExecutionResult]:
-        kf = {} if noise is None else {"Q": noise.Q, "R": noise.R, "kalman_kwargs": {"q_period_s": noise.period_s}}
+        kf: dict = {}
+        if noise is not None:
+            kf = {"Q": noise.Q, "R": noise.R, "kalman_kwargs": {"q_period_s": noise.period_s}}
+        if cfg.offset_drift:
+            kf.setdefault("kalman_kwargs", {})["drift"] = OFFSET_DRIFT
         if noise is not None:  # the filter starts from the registration: as uncertain as its residuals say
             kf["prior_covariance"] = registration_prior(session.registrations[cfg.arm])
         ex = Executor(
