@@ -204,7 +204,9 @@ def run_demo(
     try:
         painter.submit(_import_figures)
         progress.stage("calibrate")
-        rig = calibrate(session, setup, run, lambda done, total: progress.step(f"board pair {done}/{total}"))
+        rig = calibrate(
+            session, setup, run, lambda done, total: progress.step(f"board pair {done}/{total}"), say=progress.step
+        )
         save_rig(rig, run / "rig.yaml")
         # The demonstrations need only the calibrated rig: they are recorded in the worker process while
         # this one registers the robots and runs Task 1 (the stages' simulations each keep about one core).

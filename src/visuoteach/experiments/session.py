@@ -67,6 +67,7 @@ ProgressFn = Callable[[int, int], None]
 class RegistrationRefused(TaskRefused):
     """A robot's registration is beyond its arm's expected error (after a retry); the task is not run."""
 
+
 #: The sewing cell's roles: arms A and B hold the needle drivers (A starts with the needle), arm C presents
 #: the mandrel, whose pose is the task frame.
 SEWING_ROLES = Roles(
@@ -346,20 +347,27 @@ def _expected_error(spec) -> tuple[float, float]:
 
 
 def calibrate(
-    session: Session, setup: CellSetup, work_dir: str | Path, progress: ProgressFn | None = None
+    session: Session,
+    setup: CellSetup,
+    work_dir: str | Path,
+    progress: ProgressFn | None = None,
+    say: Callable[[str], None] | None = None,
 ) -> StereoRig:
     """The set-up's calibration step: :func:`calibrate_rig` from ``setup.calibration_views`` board pairs
     written to ``work_dir/calibration``, seeded by the set-up; then, when the cameras' stamps are not
     exposure times (the world's ``timing``), their delay estimated (:func:`estimate_stamps`); then the
     layouts of the tools (``setup.tool_calibration_views`` pairs each, :func:`calibrate_tools`), written to
-    ``work_dir/tools.yaml``."""
+    ``work_dir/tools.yaml``. ``progress(done, total)`` counts the board pairs; ``say(text)`` gets a line
+    as the delay is estimated and as each tool is calibrated."""
     rig = calibrate_rig(
         session, Path(work_dir) / "calibration", n_views=setup.calibration_views, seed=setup.seed, progress=progress
     )
     if setup.world.timing and session.roles.holders and session.robots:
+        if say is not None:
+            say("estimating the cameras' stamp delay (an arm turns its tool)")
         estimate_stamps(session)
     if setup.tool_calibration_views:
-        calibrate_tools(session, setup.tool_calibration_views, Path(work_dir) / "tools.yaml", seed=setup.seed)
+        calibrate_tools(session, setup.tool_calibration_views, Path(work_dir) / "tools.yaml", seed=setup.seed, say=say)
     return rig
 
 
@@ -370,12 +378,14 @@ def calibrate_tools(
     *,
     tools: Sequence[str] | None = None,
     seed: int = 0,
+    say: Callable[[str], None] | None = None,
 ) -> dict[str, dict]:
     """Measure the marker layouts of ``tools`` (default: every tool of the session not calibrated yet) from
     ``n_views`` stereo pairs each of the tool turned by hand (the harness's ``tool_views``), through the
     calibrated rig (:func:`~visuoteach.vision.toolcal.calibrate_tool`): ``session.tools`` then holds the
     calibrated bodies, ``session.tool_calibrations`` their summaries, and ``tools_file`` (if given) the
-    tool file with them, as ``visuoteach calibrate-tool`` writes it. Returns the summaries of this call.
+    tool file with them, as ``visuoteach calibrate-tool`` writes it; ``say(text)`` gets a line per tool.
+    Returns the summaries of this call.
 
     Raises
     ------
@@ -395,7 +405,9 @@ def calibrate_tools(
     names = list(tools) if tools is not None else [t for t in session.tools if t not in session.tool_calibrations]
     config = ToolCalConfig(blur_sigma_px=getattr(session.camera, "blur_sigma_px", ToolCalConfig.blur_sigma_px))
     done: dict[str, dict] = {}
-    for name in names:
+    for k, name in enumerate(names):
+        if say is not None:
+            say(f"tool {k + 1}/{len(names)}: calibrating {name} from {n_views} pairs of it turned by hand")
         frames = session.harness.tool_views(name, n_views, seed=seed)
         cal = calibrate_tool(frames, session.rig, session.tools[name], config)
         session.tools[name] = cal.tool

@@ -89,7 +89,7 @@ def run_experiment(
         say("demonstration cell: calibrating the rig")
         s = open_cell(setup, "demonstration")
         try:
-            rig = calibrate(s, setup, out / "demonstration_cell")
+            rig = calibrate(s, setup, out / "demonstration_cell", say=say)
             tools = s.calibration()  # the tools are calibrated once, before the robots hold them
             recs = record_demonstrations(
                 s,
