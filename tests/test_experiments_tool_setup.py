@@ -7,7 +7,14 @@ import pytest
 import yaml
 
 from visuoteach.errors import InvalidInputError
-from visuoteach.experiments.session import CellCalibration, CellSetup, calibrate, calibrate_tools, open_cell
+from visuoteach.experiments.session import (
+    WEBCAM_BOARD_VIEWS,
+    CellCalibration,
+    CellSetup,
+    calibrate,
+    calibrate_tools,
+    open_cell,
+)
 from visuoteach.sim.toolerrors import true_tools
 from visuoteach.sim.world import World
 from visuoteach.vision.toolcal import compare_layouts
@@ -67,12 +74,16 @@ def test_a_second_session_starts_from_the_calibration(calibrated):
         CellCalibration(session.rig, tools={"spoon": session.tools["driver_a"]}).apply(session)
 
 
-def test_tool_views_default_follows_the_world_and_bad_counts_are_refused():
+def test_tool_and_board_views_follow_the_world_and_bad_counts_are_refused():
     assert CellSetup().tool_calibration_views == 0
     assert CellSetup(world=World.parse("ideal+tools")).tool_calibration_views == 48
     assert CellSetup(world=World.realistic(), tool_views=0).tool_calibration_views == 0
     with pytest.raises(InvalidInputError, match="tool_views"):
         CellSetup(tool_views=3)
+    # The webcam model's rig needs more board pairs than the ideal camera's.
+    assert CellSetup(calibration_views=8).board_views == 8
+    assert CellSetup(calibration_views=8, world=World.parse("ideal+camera")).board_views == WEBCAM_BOARD_VIEWS
+    assert CellSetup(calibration_views=40, world=World.realistic()).board_views == 40
 
 
 def test_a_cell_that_cannot_show_its_tools_says_how_to_calibrate_them(calibrated):

@@ -42,6 +42,7 @@ from visuoteach.vision.tracker import Tracker, TrackerConfig
 
 __all__ = [
     "SEWING_ROLES",
+    "WEBCAM_BOARD_VIEWS",
     "CellCalibration",
     "CellSetup",
     "RegistrationRefused",
@@ -62,6 +63,13 @@ __all__ = [
 ]
 
 ProgressFn = Callable[[int, int], None]
+
+
+#: The fewest board pairs a rig is calibrated from with the world's webcam model (its noise, blur, JPEG and
+#: lens): at development seed 7, 8 pairs (6 used) left its focal length 1.0 % off and its principal point
+#: 6.9 px, 12 pairs 0.5 % and 2.5 px, 32 pairs 0.07 % and 2.2 px (``results/dev/issue17_session/
+#: rig_views_realistic_7.jsonl``); a user of real webcams takes 20-40.
+WEBCAM_BOARD_VIEWS = 32
 
 
 class RegistrationRefused(TaskRefused):
@@ -228,7 +236,8 @@ class CellSetup:
     camera_noise_std : float
         The simulated cameras' sensor noise (grey levels).
     calibration_views : int
-        Board pairs shown and calibrated from.
+        Board pairs shown and calibrated from; with the world's webcam model at least
+        :data:`WEBCAM_BOARD_VIEWS` (:attr:`board_views`).
     register_poses : int
         Poses visited per arm to register it.
     register_settle_s : float
@@ -287,6 +296,12 @@ class CellSetup:
             raise InvalidInputError(
                 f"cell set-up: tool_views must be 0 (no tool calibration) or >= 8, got {self.tool_views}"
             )
+
+    @property
+    def board_views(self) -> int:
+        """The board pairs :func:`calibrate` shows: ``calibration_views``, but at least
+        :data:`WEBCAM_BOARD_VIEWS` with the world's webcam model."""
+        return max(self.calibration_views, WEBCAM_BOARD_VIEWS) if self.world.camera else self.calibration_views
 
     @property
     def tool_calibration_views(self) -> int:
@@ -353,14 +368,14 @@ def calibrate(
     progress: ProgressFn | None = None,
     say: Callable[[str], None] | None = None,
 ) -> StereoRig:
-    """The set-up's calibration step: :func:`calibrate_rig` from ``setup.calibration_views`` board pairs
+    """The set-up's calibration step: :func:`calibrate_rig` from ``setup.board_views`` board pairs
     written to ``work_dir/calibration``, seeded by the set-up; then, when the cameras' stamps are not
     exposure times (the world's ``timing``), their delay estimated (:func:`estimate_stamps`); then the
     layouts of the tools (``setup.tool_calibration_views`` pairs each, :func:`calibrate_tools`), written to
     ``work_dir/tools.yaml``. ``progress(done, total)`` counts the board pairs; ``say(text)`` gets a line
     as the delay is estimated and as each tool is calibrated."""
     rig = calibrate_rig(
-        session, Path(work_dir) / "calibration", n_views=setup.calibration_views, seed=setup.seed, progress=progress
+        session, Path(work_dir) / "calibration", n_views=setup.board_views, seed=setup.seed, progress=progress
     )
     if setup.world.timing and session.roles.holders and session.robots:
         if say is not None:
