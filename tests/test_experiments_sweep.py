@@ -62,3 +62,13 @@ def test_each_cell_runs_the_main_job_with_its_own_seed():
     assert c.setup.seed == 9 and c.trajectory.demo_seed == 9 and c.stitches == 4 and c.constant_stitches == 0
     with pytest.raises(InvalidInputError):
         SweepConfig(seeds=(7, 7))
+
+
+def test_the_recorded_command_is_what_a_user_types(monkeypatch):
+    from visuoteach.experiments.provenance import provenance
+
+    monkeypatch.setattr("sys.argv", ["/repo/src/visuoteach/__main__.py", "experiment", "sewing", "--cells", "3"])
+    assert provenance()["command"] == "visuoteach experiment sewing --cells 3"
+    monkeypatch.setattr("sys.argv", ["/venv/bin/visuoteach", "demo", "--quick"])
+    assert provenance()["command"] == "visuoteach demo --quick"
+    assert provenance("given")["command"] == "given"

@@ -22,12 +22,19 @@ def _git(*args: str) -> str | None:
     return out.stdout.strip()
 
 
+def _program() -> str:
+    """This process's program as a user types it: ``visuoteach`` for ``python -m visuoteach`` too (whose
+    ``argv[0]`` is the package's ``__main__.py``)."""
+    path = Path(sys.argv[0])
+    return path.parent.name if path.name == "__main__.py" else path.name
+
+
 def provenance(command: str | None = None) -> dict:
     """``{"command", "commit", "dirty", "date", "machine"}`` of this run (``command`` defaults to this
     process's command line)."""
     status = _git("status", "--porcelain", "--untracked-files=no")
     return {
-        "command": command if command is not None else " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]),
+        "command": command if command is not None else " ".join([_program(), *sys.argv[1:]]),
         "commit": _git("rev-parse", "HEAD"),
         "dirty": None if status is None else bool(status),
         "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
