@@ -362,8 +362,8 @@ def _summary(command, cfg: DemoConfig, session, rig, regs, traj: TrajectoryResul
     if any(t.registration == "home" for t in traj.trials):
         results["Task 1 servo error, home registration"] = Result(traj.mean(True, "home") * mm, "mm", paper=0.80)
         results["Task 1 open-loop error, home registration"] = Result(traj.mean(False, "home") * mm, "mm", paper=5.23)
-    for t in traj.sweep:
-        if t.servo and np.isfinite(t.translation_error_m):
+    for t in traj.sweep:  # a trial the executor stopped is counted under "aborted trials", not here
+        if t.servo and t.ok and np.isfinite(t.translation_error_m):
             results[f"Task 1 servo error at x{t.speed:g} speed"] = Result(
                 t.translation_error_m * mm, "mm", goal="<= 1.0 mm at x2" if t.speed == 2.0 else None
             )
