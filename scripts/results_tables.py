@@ -34,10 +34,16 @@ def _sweep_rows(doc: dict, label: str) -> list[str]:
     lo, hi = t2["wilson95"]
     t_lo, t_hi = t1["servo_mm_t95"]
     seeds = doc["seeds"]
+    cells = doc.get("per_cell", [])
+    stopped = int(sum(c.get("task1_aborted", 0) or 0 for c in cells))
+    tr = doc["settings"]["trajectory"]  # counted trials per cell: each mode per registration, then the speeds
+    per_cell = tr["trials"] * 2 * (2 if tr["task_registration"] else 1)
+    per_cell += len(tr["speeds"]) * (1 if tr["sweep_servo_only"] else 2)
     return [
         f"| {label} | {doc['world']} | {seeds[0]}-{seeds[-1]} ({len(seeds)} cells) | "
         f"{t2['successes']} of {t2['stitches']} ({_pct(t2['success_rate'])}; 95 % {_pct(lo)}-{_pct(hi)}) | "
         f"{t1['servo_mm_mean']:.3f} mm (95 % {t_lo:.3f}-{t_hi:.3f}; worst cell {t1['servo_mm_max']:.3f}) | "
+        f"{stopped} of {per_cell * len(cells)} | "
         f"{t1['open_loop_mm_mean']:.2f} mm | `{doc['command']}` at {str(doc['commit'])[:7]} |"
     ]
 
@@ -59,8 +65,8 @@ def tables() -> str:
     if sweeps:
         out += [
             "| run | world | cell seeds | Task 2 stitches succeeded | Task 1 servo error (mean over cells) | "
-            "Task 1 open loop | command |",
-            "|---|---|---|---|---|---|---|",
+            "Task 1 trials the executor stopped (the errors are over the others) | Task 1 open loop | command |",
+            "|---|---|---|---|---|---|---|---|",
         ]
         for name, label in sweeps:
             out += _sweep_rows(_load(name), label)
