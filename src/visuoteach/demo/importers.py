@@ -230,8 +230,8 @@ def _loadmat(file: Path, what: str) -> dict:
     """``scipy.io.loadmat``, its errors (a file that is not MATLAB's, or cut short) naming the file."""
     try:
         return loadmat(file)
-    # scipy raises NotImplementedError for MATLAB v7.3 (HDF5) files, which it cannot read; the others come
-    # from files that are not MATLAB's or are cut short.
+    # NotImplementedError: scipy cannot read MATLAB v7.3 (HDF5) files. The other errors: a file that is not
+    # MATLAB's, or one cut short.
     except (OSError, ValueError, TypeError, NotImplementedError, EOFError, MatReadError) as exc:
         raise InvalidInputError(f"{what} {file}: not a readable MATLAB file ({' '.join(str(exc).split())})") from None
 
