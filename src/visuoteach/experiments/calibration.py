@@ -49,13 +49,19 @@ class CellCalibration:
         """Give ``session`` this rig, stamp correction (wrapping its camera) and tools; returns it."""
         from visuoteach.vision.stamps import CorrectedFrames
 
-        unknown = sorted(set(self.tools) - set(session.tools))
-        if unknown:
+        if unknown := sorted(set(self.tools) - set(session.tools)):
             raise InvalidInputError(f"calibration: the session has no tool {', '.join(unknown)}")
         session.rig = self.rig
         if self.stamps is not None and session.stamp_correction is None:
             session.camera = CorrectedFrames(session.camera, self.stamps)
             session.stamp_correction = self.stamps
+        return self.apply_tools(session)
+
+    def apply_tools(self, session: Session) -> Session:
+        """Give ``session`` only the calibrated tools (a cell that calibrates its own rig); returns it."""
+        unknown = sorted(set(self.tools) - set(session.tools))
+        if unknown:
+            raise InvalidInputError(f"calibration: the session has no tool {', '.join(unknown)}")
         session.tools.update(self.tools)
         session.tool_calibrations.update(self.tool_reports)
         return session

@@ -112,8 +112,7 @@ def run_experiment(
     log = (out / "stitches.jsonl").open("w")
     try:
         if tools is not None:
-            s.tools.update(tools.tools)
-            s.tool_calibrations.update(tools.tool_reports)
+            tools.apply_tools(s)
         prepare(s, setup, out / "robot_cell")
         reg = {a: registration_error(s, a) for a in s.roles.holders}
 
