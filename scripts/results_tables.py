@@ -28,6 +28,12 @@ def _pct(x: float) -> str:
     return f"{100 * x:.1f} %"
 
 
+def _vision_grasps(doc: dict) -> str:
+    """How many of the stitches had their grasp measured by vision (the others fell back to the design's)."""
+    sources = [st.get("grasp_source") for c in doc.get("per_cell", []) for st in c["per_stitch"]]
+    return f"{sum(g == 'vision' for g in sources)} of {len(sources)}"
+
+
 def _sweep_rows(doc: dict, label: str) -> list[str]:
     s = doc["summary"]
     t2, t1 = s["task2"], s["task1"]
@@ -42,6 +48,7 @@ def _sweep_rows(doc: dict, label: str) -> list[str]:
     return [
         f"| {label} | {doc['world']} | {seeds[0]}-{seeds[-1]} ({len(seeds)} cells) | "
         f"{t2['successes']} of {t2['stitches']} ({_pct(t2['success_rate'])}; 95 % {_pct(lo)}-{_pct(hi)}) | "
+        f"{_vision_grasps(doc)} | "
         f"{t1['servo_mm_mean']:.3f} mm (95 % {t_lo:.3f}-{t_hi:.3f}; worst cell {t1['servo_mm_max']:.3f}) | "
         f"{stopped} of {per_cell * len(cells)} | "
         f"{t1['open_loop_mm_mean']:.2f} mm | `{doc['command']}` at {str(doc['commit'])[:7]} |"
@@ -64,9 +71,10 @@ def tables() -> str:
     sweeps = [(n, lab) for n, lab in runs if _load(n)]
     if sweeps:
         out += [
-            "| run | world | cell seeds | Task 2 stitches succeeded | Task 1 servo error (mean over cells) | "
+            "| run | world | cell seeds | Task 2 stitches succeeded | grasp measured by vision | "
+            "Task 1 servo error (mean over cells) | "
             "Task 1 trials the executor stopped (the errors are over the others) | Task 1 open loop | command |",
-            "|---|---|---|---|---|---|---|---|",
+            "|---|---|---|---|---|---|---|---|---|",
         ]
         for name, label in sweeps:
             out += _sweep_rows(_load(name), label)

@@ -33,6 +33,7 @@ def test_wilson_interval_against_its_closed_form():
 def _cell(seed, successes, stitches, servo_mm, flagged=False):
     per = [
         {"index": i, "success": i < successes, "reason": None if i < successes else "collision"}
+        | {"grasp_source": "vision"}
         for i in range(stitches)
     ]
     return {
@@ -54,6 +55,17 @@ def test_the_summary_counts_stitches_over_cells_and_names_flagged_registrations(
     assert s["start_postures_planned"] == []
     cells[0]["per_stitch"][3]["start_postures"] = {"A": "registered", "B": "planned (out of reach)"}
     assert summarise_cells(cells)["start_postures_planned"] == ["cell 1 stitch 3 robot B: planned (out of reach)"]
+
+
+def test_the_summary_counts_the_stitches_whose_grasp_vision_did_not_measure():
+    cells = [_cell(1, 10, 10, 0.3), _cell(2, 10, 10, 0.4)]
+    why = "nominal (vision: needle grasp: only 0 needle pixels near the jaws in the left image (need 8))"
+    for st in cells[1]["per_stitch"][:3]:
+        st["grasp_source"] = why
+    cells[1]["per_stitch"][3]["grasp_source"] = None  # refused before the needle was loaded
+    t2 = summarise_cells(cells)["task2"]
+    assert t2["grasps_by_vision"] == 16
+    assert t2["grasp_fallbacks"] == {why: 3, "not loaded": 1}
 
 
 def test_each_cell_runs_the_main_job_with_its_own_seed():

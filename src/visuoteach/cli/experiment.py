@@ -149,7 +149,7 @@ def _sweep(cells: str, seed: int, stitches: int, constant: int, output: Path, wo
     console.print(
         f"{len(seeds)} cells: Task 2 {t2['successes']}/{t2['stitches']} stitches ({100 * t2['success_rate']:.1f} %, "
         f"95 % {100 * lo:.1f}-{100 * hi:.1f} %); Task 1 servo {t1['servo_mm_mean']:.3f} mm mean, worst cell "
-        f"{t1['servo_mm_max']:.3f} mm",
+        f"{t1['servo_mm_max']:.3f} mm; grasp measured by vision in {t2['grasps_by_vision']} of {t2['stitches']}",
         highlight=False,
         markup=False,
     )

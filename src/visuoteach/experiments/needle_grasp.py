@@ -25,6 +25,7 @@ __all__ = [
     "detect_grasp_frames",
     "needle_view_pose",
     "show_needle_by_robot",
+    "viewing_postures",
 ]
 
 #: Detector settings for the simulated cell's renders (sharp, one-pixel wire; the jaws' bright faces beside
@@ -157,56 +158,90 @@ def show_needle_by_robot(
     needle,
     corrections: int = 2,
     n_frames: int = 5,
+    min_room_rad: float = 0.15,
 ) -> tuple[NDArray[np.float64], str]:
     """The needle's holder (the roles' initial holder) turns it in its jaws towards the cameras at
     :func:`needle_view_pose` (through a waypoint 3 cm back along the shaft from its start, clear of the
     mandrel), corrects its pose there from the tracked driver (look and move, up to ``corrections``
     times), the grasp is measured on ``n_frames`` frames there (:func:`detect_grasp_frames`), and it
-    returns to ``q_start``. ``tap``: the
-    frames vision reads, with the ``last`` one kept. Returns ``(T_tool_needle, source)``; the nominal
-    grasp, with why, when the pose is out of reach or vision does not find the needle."""
+    returns to ``q_start``. ``tap``: the frames vision reads, with the ``last`` one kept.
+
+    The arm can take the viewing pose with its elbow in several places (joint 7 turned from its start by
+    0, -/+1.5, -/+3 rad, resolved in the null space): those with every joint ``min_room_rad`` inside its
+    limits are tried first, in that order, then the others; when vision does not find the needle in one
+    (the correction out of reach, the driver's faces hidden by the arm), the next is tried. (Cell 7200:
+    the first posture left joint 6 2 deg from its limit, the 26 mm correction the registration needed
+    there was out of reach, the needle stayed out of the left view, and every stitch took the design's
+    grasp.) Returns ``(T_tool_needle, source)``; the nominal grasp, with the first posture's reason, when
+    the pose is out of reach or vision finds the needle in none."""
     tool = session.roles.initial_holder or session.roles.tools[0]
     arm = session.roles.robot_of(tool)
     robot, rig, clock = session.robots[arm], session.rig, session.clock
     T_base_cam = se3.inv(session.T_cam_base(arm))
     T_view = needle_view_pose(rig)
-
     T_tool_ee = se3.inv(session.T_ee_tool(arm))
 
-    def solve(T_cam_tool, seeds):
-        T_base_ee = T_base_cam @ T_cam_tool @ T_tool_ee
-        for q0 in seeds:
-            try:
-                return robot.inverse_kinematics(T_base_ee, q0)
-            except (JointLimitError, UnreachableError):
-                continue
-        return None
+    def solve(T_cam_tool, q0):
+        try:
+            return robot.inverse_kinematics(T_base_cam @ T_cam_tool @ T_tool_ee, q0)
+        except (JointLimitError, UnreachableError):
+            return None
 
     T_start = se3.inv(T_base_cam) @ robot.forward_kinematics(q_start) @ se3.inv(T_tool_ee)
-    q_back = solve(T_start @ se3.make(t=[0.0, 0.0, -0.03]), [q_start])
-    q_view = solve(T_view, [q_start + np.eye(7)[6] * d for d in (0.0, -1.5, 1.5, -3.0, 3.0)])
-    if q_back is None or q_view is None:
+    q_back = solve(T_start @ se3.make(t=[0.0, 0.0, -0.03]), q_start)
+    views = viewing_postures(robot, T_base_cam @ T_view @ T_tool_ee, q_start, min_room_rad)
+    if q_back is None or not views:
         return needle.T_tool_needle(), "nominal (the needle's viewing pose is out of reach)"
+    first = None
     try:
         go_to(robot, clock, q_back)
-        go_to(robot, clock, q_view)
-        shown = _fresh_poses(session, tap, source, tool)
-        T_cmd = T_view
-        for _ in range(corrections):
-            if shown is None:
-                break
-            T_seen = shown[1][tool].T_cam_tool
-            if se3.translation_distance(T_seen, T_view) < 1e-3 and se3.rotation_angle(T_seen, T_view) < 0.02:
-                break
-            T_cmd = T_view @ se3.inv(T_seen) @ T_cmd
-            q = solve(T_cmd, [q_view])
-            if q is None:
-                break
-            go_to(robot, clock, q)
-            shown = _fresh_poses(session, tap, source, tool)
-        views = [shown] + [_fresh_poses(session, tap, source, tool) for _ in range(n_frames - 1)]
-        grasp, why, _ = detect_grasp_frames(rig, views, tool, needle, session.tools[tool])
+        for q_view in views:
+            grasp, why = _show_at(session, tap, source, tool, q_view, T_view, solve, needle, corrections, n_frames)
+            if why == "vision":
+                return grasp, why
+            first = first or (grasp, why)
+            go_to(robot, clock, q_back)
     finally:
         go_to(robot, clock, q_back)
         go_to(robot, clock, q_start)
+    return first
+
+
+def viewing_postures(
+    robot, T_base_ee: NDArray[np.float64], q_start: NDArray[np.float64], min_room_rad: float = 0.15
+) -> list[NDArray[np.float64]]:
+    """The postures that put the flange at ``T_base_ee`` by the robot's own model, from ``q_start`` with
+    joint 7 turned by 0, -/+1.5 and -/+3 rad (the elbow then settles elsewhere in the null space): those
+    with every joint ``min_room_rad`` inside its limits first, then the others, each group in that order."""
+    lim = robot.joint_limits
+    found = []
+    for d in (0.0, -1.5, 1.5, -3.0, 3.0):
+        try:
+            q = robot.inverse_kinematics(T_base_ee, np.asarray(q_start, dtype=float) + np.eye(7)[6] * d)
+        except (JointLimitError, UnreachableError):
+            continue
+        found.append((float(np.min(np.minimum(q - lim[:, 0], lim[:, 1] - q))), q))
+    return [q for r, q in found if r >= min_room_rad] + [q for r, q in found if r < min_room_rad]
+
+
+def _show_at(session, tap, source, tool: str, q_view, T_view, solve, needle, corrections: int, n_frames: int):
+    """:func:`show_needle_by_robot` at one posture of the viewing pose: move there, look and move, measure."""
+    robot, clock = session.robots[session.roles.robot_of(tool)], session.clock
+    go_to(robot, clock, q_view)
+    shown = _fresh_poses(session, tap, source, tool)
+    T_cmd = T_view
+    for _ in range(corrections):
+        if shown is None:
+            break
+        T_seen = shown[1][tool].T_cam_tool
+        if se3.translation_distance(T_seen, T_view) < 1e-3 and se3.rotation_angle(T_seen, T_view) < 0.02:
+            break
+        T_cmd = T_view @ se3.inv(T_seen) @ T_cmd
+        q = solve(T_cmd, q_view)
+        if q is None:
+            break
+        go_to(robot, clock, q)
+        shown = _fresh_poses(session, tap, source, tool)
+    frames = [shown] + [_fresh_poses(session, tap, source, tool) for _ in range(n_frames - 1)]
+    grasp, why, _ = detect_grasp_frames(session.rig, frames, tool, needle, session.tools[tool])
     return grasp, why

@@ -156,6 +156,11 @@ def summarise_cells(cells: Sequence[dict]) -> dict:
         for st in c["per_stitch"]:
             if not st["success"]:
                 reasons[str(st["reason"])] = reasons.get(str(st["reason"]), 0) + 1
+    grasps = [str(st.get("grasp_source") or "") for c in cells for st in c["per_stitch"]]
+    fallbacks: dict[str, int] = {}
+    for g in grasps:
+        if g != "vision":
+            fallbacks[g or "not loaded"] = fallbacks.get(g or "not loaded", 0) + 1
     flagged = {
         str(c["seed"]): {a: chk for a, chk in c["registration_checks"].items() if not chk.get("ok", True)}
         for c in cells
@@ -169,6 +174,10 @@ def summarise_cells(cells: Sequence[dict]) -> dict:
             "wilson95": wilson_interval(k, n),
             "per_cell": {str(c["seed"]): f"{c['successes']}/{c['stitches']}" for c in cells},
             "failure_reasons": reasons,
+            # The goal is with the grasp measured by vision: a stitch that fell back to the
+            # design's grasp is counted here, with why, never silently.
+            "grasps_by_vision": sum(g == "vision" for g in grasps),
+            "grasp_fallbacks": fallbacks,
         },
         "task1": {
             "servo_mm_per_cell": {str(c["seed"]): c["task1_servo_mm"] for c in cells},
