@@ -214,3 +214,29 @@ def test_a_killed_track_leaves_a_recording_that_reads_up_to_its_last_chunk(files
     assert 20 <= n < 240
     # What survives is the stream's prefix, pair by pair, at 10 Hz.
     np.testing.assert_allclose(demo.times["driver_a"], np.arange(n) / 10, atol=1e-9)
+
+
+def test_track_takes_its_cameras_rig_and_tools_from_a_cell_file(files, tmp_path, capsys):
+    import yaml
+
+    d, left, right = files
+    cell = tmp_path / "cell.yaml"
+    doc = {
+        "cameras": {"rig": str(d / "rig.yaml"), "left": str(left), "right": str(right), "rate_hz": 30},
+        "robots": {"A": {"adapter": "bus", "arm": "iiwa14", "tool": "driver_a", "base": {"xyz_m": [0, 0, 0]}}},
+        "roles": {"holders": {"A": "driver_a"}, "task_frame": "mandrel"},
+    }
+    cell.write_text(yaml.safe_dump(doc))
+    out = tmp_path / "poses.mcap"
+    argv = ["track", "--cell", str(cell), "-o", str(out), "--tool", "driver_a", "--threads", "1"]
+    code, text, err = _run(capsys, argv)
+    assert code == 0, err
+    assert f"wrote {out}: {N} stereo pairs over {(N - 1) / 30:.3f} s" in text
+    demo = read_recording(out)
+    assert demo.metadata["cell"] == str(cell) and len(demo.times["driver_a"]) >= N - 1
+    code, _, err = _run(capsys, ["track", "--cell", str(cell), "--rig", str(d / "rig.yaml"), "-o", f"{out}2"])
+    assert code == 2 and len(err.strip().splitlines()) == 1  # a usage error
+    assert "--cell gives the cameras, rig and tools: not with --rig" in err
+    cell.write_text(cell.read_text().replace("iiwa14", "iiwa7"))
+    err = _one_line_error(capsys, ["track", "--cell", str(cell), "-o", f"{out}3"])
+    assert "robots.A.arm: unknown arm type 'iiwa7'" in err

@@ -85,6 +85,12 @@ def print_summary(summary: TrackSummary) -> None:
 
 
 @app.command()
+@click.option(
+    "--cell",
+    "cell_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Cell file: its cameras, rig and tools (instead of --rig, --left, --right and --tools).",
+)
 @click.option("--rig", "rig_path", type=click.Path(dir_okay=False, path_type=Path), help="Rig file (stereo).")
 @click.option(
     "--camera",
@@ -120,6 +126,7 @@ def print_summary(summary: TrackSummary) -> None:
 @click.option("--max-frames", type=click.IntRange(min=1), default=None, help="Stop after this many pairs.")
 @click.option("--threads", type=click.Choice(["1", "2"]), default="2", show_default=True, help="Tracker threads.")
 def track(
+    cell_path: Path | None,
     rig_path: Path | None,
     camera_path: Path | None,
     tools_path: Path | None,
@@ -134,17 +141,31 @@ def track(
     threads: str,
 ) -> None:
     """Track the tools' markers in stereo (or with one camera) and write their poses (ToolPose stream, MCAP)."""
-    mono = _check_mode(rig_path, camera_path, left, right, images, tolerance_s)
-    rig = None if mono else load_rig(rig_path)
-    try:
-        tools = load_tools(tools_path)
-    except InvalidInputError as exc:
-        # PyYAML's parse errors span several lines (with a caret drawing): keep the error one line.
-        raise InvalidInputError(" ".join(str(exc).split())) from None
+    cell = None
+    if cell_path is not None:
+        given = {"--rig": rig_path, "--camera": camera_path, "--left": left, "--right": right, "--images": images,
+                 "--tools": tools_path, "--rate-hz": rate_hz, "--tolerance-s": tolerance_s}  # fmt: skip
+        clash = [k for k, v in given.items() if v is not None]
+        if clash:
+            raise click.UsageError(f"--cell gives the cameras, rig and tools: not with {', '.join(clash)}")
+        from visuoteach.experiments.cellfile import load_cell
+
+        cell = load_cell(cell_path)
+        mono, rig, tools = False, cell.cameras.load_rig(), cell.tools()
+        left, right = str(cell.cameras.left), str(cell.cameras.right)
+        where = cell.tools_path or default_tools_path()
+    else:
+        mono = _check_mode(rig_path, camera_path, left, right, images, tolerance_s)
+        rig = None if mono else load_rig(rig_path)
+        where = tools_path or default_tools_path()
+        try:
+            tools = load_tools(tools_path)
+        except InvalidInputError as exc:
+            # PyYAML's parse errors span several lines (with a caret drawing): keep the error one line.
+            raise InvalidInputError(" ".join(str(exc).split())) from None
     if only:
         unknown = [t for t in only if t not in tools]
         if unknown:
-            where = tools_path or default_tools_path()
             raise InvalidInputError(f"--tool {unknown[0]}: no such tool in {where} (it has {', '.join(tools)})")
         tools = {t: tools[t] for t in dict.fromkeys(only)}
     if output.exists():
@@ -152,7 +173,10 @@ def track(
     total = _expected_pairs(images) if mono else _expected_pairs(left, right)
     if total is not None and max_frames is not None:
         total = min(total, max_frames)
-    if mono:
+    if cell is not None:
+        source = cell.open_cameras()
+        meta = {"cell": str(cell_path), "rig": str(cell.cameras.rig), "left": left, "right": right}
+    elif mono:
         source = open_mono(images, rate_hz=rate_hz)
         meta = {"rig": str(camera_path), "images": str(images)}
     else:

@@ -30,6 +30,7 @@ from visuoteach.geometry.handeye import HandEyeRegistration, register_hand_eye
 from visuoteach.vision.records import ToolPose
 
 __all__ = [
+    "REGISTRATION_KEYS",
     "PoseSource",
     "PoseSourceLike",
     "RegistrationCheck",
@@ -474,6 +475,14 @@ def check_registration_file(path: str | Path) -> None:
             raise RegistrationFileError(f"{path}: field 'robots' is not a mapping")
 
 
+#: The keys :func:`save_registration` writes in a robot's entry but ``tool`` (a cell file's too): the rest of
+#: the entry is a cell file's.
+REGISTRATION_KEYS = frozenset({
+    "T_cam_base", "n_pairs", "n_inliers", "rms_translation_m", "max_translation_m", "rms_rotation_rad",
+    "max_rotation_rad", "T_ee_tool", "check",
+})  # fmt: skip
+
+
 def save_registration(path: str | Path, registrations: Mapping[str, RobotRegistration | ArrayLike]) -> None:
     """Write ``T_cam_base`` per robot to a YAML file, keeping the other robots and keys already in it.
 
@@ -519,7 +528,11 @@ def save_registration(path: str | Path, registrations: Mapping[str, RobotRegistr
                 entry["check"] = {"ok": reg.verdict.ok, "reason": reg.verdict.reason, "attempts": reg.verdict.attempts}
         else:
             entry = {"T_cam_base": se3.as_pose(reg, f"T_cam_base of {name}").tolist()}
-        robots[str(name)] = entry
+        # A cell file's own keys of the robot (adapter, arm, tool, base...) stay; a registration's replace
+        # the last one's whole (a stale T_ee_tool or check must not outlive it).
+        old = robots.get(str(name))
+        kept = {k: v for k, v in old.items() if k not in REGISTRATION_KEYS} if isinstance(old, dict) else {}
+        robots[str(name)] = {**kept, **entry}
     doc["robots"] = robots
     # Beside the target, then renamed over it: a failed write never destroys the robots already in it.
     tmp = path.with_name(f".{path.name}.tmp")
