@@ -130,10 +130,14 @@ def test_merged_parts_are_in_stitch_order():
 
     a = SimpleNamespace(
         stitches=(SimpleNamespace(index=0), SimpleNamespace(index=1)), demo_duration_s=11.0,
-        reference_clearance_m={"insert": 2e-4},
+        reference_clearance_m={"insert": 2e-4}, learnt_clearance_m={"insert": 1e-4}, design_hold="held",
     )  # fmt: skip
-    b = SimpleNamespace(stitches=(SimpleNamespace(index=2),), demo_duration_s=11.0, reference_clearance_m={})
+    b = SimpleNamespace(
+        stitches=(SimpleNamespace(index=2),), demo_duration_s=11.0, reference_clearance_m={}, learnt_clearance_m={},
+        design_hold="",
+    )  # fmt: skip
     merged = merge_results([b, a], SewingConfig(stitches=3))
     assert [st.index for st in merged.stitches] == [0, 1, 2]
     assert merged.config.stitches == 3 and merged.demo_duration_s == 11.0
     assert merged.reference_clearance_m == {"insert": 2e-4}  # the same reference in every part; one kept
+    assert merged.learnt_clearance_m == {"insert": 1e-4} and merged.design_hold == "held"

@@ -415,8 +415,10 @@ def _sewing_summary(summary: Summary, sew: SewingResult, const, recs, dropped, r
     r["Task 2 stitches succeeded"] = Result(
         100.0 * doc["success_rate"], "%", paper=75.0, goal=">= 98 % (paper: 6 of 8)"
     )
-    if sew.reference_clearance_m:  # the design alone: what a perfect reproduction would clear
-        r["Task 2 learnt needle path's wall clearance"] = Result(
+    if sew.learnt_clearance_m:  # the design alone: what a perfect reproduction of the learnt path would clear
+        r["Task 2 learnt needle path's wall clearance"] = Result(1e3 * min(sew.learnt_clearance_m.values()), "mm")
+    if sew.reference_clearance_m:  # and of the path reproduced (held to the design's placement)
+        r["Task 2 reproduced needle path's wall clearance"] = Result(
             1e3 * min(sew.reference_clearance_m.values()), "mm", goal="> 0: the margin for the needle's error"
         )
     completed = [s.cycle_time_s for s in sew.stitches if s.failed_primitive is None]

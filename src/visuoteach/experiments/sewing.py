@@ -194,6 +194,8 @@ def summarise(res: SewingResult, const: SewingResult | None, recs, dropped, reg)
         "primitive_durations_s": _primitive_means(res),
         "primitive_durations_constant_s": _primitive_means(const) if const is not None else [],
         "reference_clearance_m": dict(res.reference_clearance_m),
+        "learnt_clearance_m": dict(res.learnt_clearance_m),
+        "design_hold": res.design_hold,
         "per_stitch": [stitch_json(s) for s in res.stitches],
         "per_stitch_constant": [] if const is None else [stitch_json(s) for s in const.stitches],
         "demonstrations": [

@@ -70,8 +70,11 @@ def stitch_shares(stitches: int, constant: int) -> tuple[int, int]:
 def merge_results(parts: Sequence[SewingResult], config: SewingConfig) -> SewingResult:
     """One result of a run's stitches that ran in parts (sorted by stitch index), under ``config``."""
     stitches = tuple(sorted((st for p in parts for st in p.stitches), key=lambda st: st.index))
-    margin = next((p.reference_clearance_m for p in parts if p.reference_clearance_m), {})
-    return SewingResult(stitches, config, parts[0].demo_duration_s, margin)
+    done = next((p for p in parts if p.reference_clearance_m), parts[0])
+    return SewingResult(
+        stitches, config, parts[0].demo_duration_s, done.reference_clearance_m, done.learnt_clearance_m,
+        done.design_hold,
+    )  # fmt: skip
 
 
 def run_stitches_shared(

@@ -46,6 +46,7 @@ from visuoteach.experiments.postures import (
     task_start_q,
 )
 from visuoteach.experiments.session import Session, VisionSource
+from visuoteach.experiments.stitch_refinement import refine_on_design
 from visuoteach.geometry import se3
 from visuoteach.learn.task import TaskModel
 from visuoteach.sim.cell import JAW_OPEN_RAD, JAW_SPEED_RAD_S
@@ -155,6 +156,11 @@ class SewingConfig:
         The servo's filters model the drift of each arm's kinematic offset
         (:class:`~visuoteach.control.kalman.DualRateKalman`'s ``drift``,
         :data:`~visuoteach.control.kalman.OFFSET_DRIFT`); False: the paper's filter.
+    hold_to_design : bool
+        Where the learnt needle is in the wall, hold it to the design's stitch placement with the most
+        clearance, at the learnt pace (:func:`~visuoteach.experiments.stitch_refinement.refine_on_design`):
+        the default, beyond the paper. False reproduces the learnt path as it is (the paper's way, and the
+        person's aim with it).
     """
 
     stitches: int = 8
@@ -170,6 +176,7 @@ class SewingConfig:
     executor_kwargs: dict = field(default_factory=dict)
     measure_grasp: bool = True
     offset_drift: bool = False
+    hold_to_design: bool = True
 
     def __post_init__(self) -> None:
         if self.stitches < 1 or self.first < 0:
@@ -240,14 +247,18 @@ class StitchOutcome:
 class SewingResult:
     """The stitches of a run and its settings.
 
-    ``reference_clearance_m``: per primitive that moves the needle, the learnt needle path's own smallest
-    wall clearance (:func:`reference_clearance`; empty where not computed, a refused run).
+    ``reference_clearance_m``: per primitive that moves the needle, the reproduced needle path's own
+    smallest wall clearance (:func:`reference_clearance`; empty where not computed, a refused run);
+    ``learnt_clearance_m`` the same of the learnt path before it was held to the design, and
+    ``design_hold`` what holding it did, or why it did not (``SewingConfig.hold_to_design``).
     """
 
     stitches: tuple[StitchOutcome, ...]
     config: SewingConfig
     demo_duration_s: float
     reference_clearance_m: dict[str, float] = field(default_factory=dict)
+    learnt_clearance_m: dict[str, float] = field(default_factory=dict)
+    design_hold: str = ""
 
     @property
     def success_rate(self) -> float:
@@ -289,6 +300,8 @@ class _Plan:
     q_home: dict[str, NDArray[np.float64]]
     T_fixture_home: NDArray[np.float64] | None
     rolls: dict[str, tuple[float, float]]
+    learnt_clearance_m: dict[str, float]
+    design_hold: str
 
 
 def _plan(session: Session, model: TaskModel, cfg: SewingConfig, harness) -> _Plan:
@@ -296,6 +309,11 @@ def _plan(session: Session, model: TaskModel, cfg: SewingConfig, harness) -> _Pl
 
     roles, layout = session.roles, session.layout
     reference = task_reference(model, roles.robots_by_tool, constant_speed=cfg.constant_speed)
+    as_learnt = reference_clearance(session, reference)
+    hold = "not asked (the learnt path as it is)"
+    if cfg.hold_to_design:
+        reference, refinement = refine_on_design(reference, session.design, session.needle, roles)
+        hold = refinement.why
     q_start = {r: layout.home(r) for r in roles.holders}
     T_fix = None
     if roles.fixture is not None:
@@ -315,7 +333,7 @@ def _plan(session: Session, model: TaskModel, cfg: SewingConfig, harness) -> _Pl
     q_start = harness.start_postures(q_start, rolls)
     q_home = {r: layout.home(r) for r in roles.holders}
     ex_kwargs = {**session.executor_defaults, **executor_settings(cfg, session.camera.rate_hz)}
-    return _Plan(reference, ex_kwargs, q_start, q_home, T_fix, rolls)
+    return _Plan(reference, ex_kwargs, q_start, q_home, T_fix, rolls, as_learnt, hold)
 
 
 def run_stitches(
@@ -359,9 +377,11 @@ def run_stitches(
         margin = reference_clearance(session, plan.reference)
         if progress is not None and margin:
             worst = min(margin, key=margin.get)
+            learnt = min(plan.learnt_clearance_m.values()) if plan.learnt_clearance_m else float("nan")
             progress(
-                f"the learnt needle path clears the wall by {1e3 * margin[worst]:.3f} mm at its closest "
-                f"({worst}): the margin a reproduction's needle error must fit in"
+                f"the needle path clears the wall by {1e3 * margin[worst]:.3f} mm at its closest ({worst}; "
+                f"as learnt {1e3 * learnt:.3f} mm; {plan.design_hold}): the margin a reproduction's needle "
+                "error must fit in"
             )
         for i in range(cfg.first, cfg.first + cfg.stitches):
             pair = i % len(session.design.pairs)
@@ -375,7 +395,7 @@ def run_stitches(
         source.close()
         harness.end_run()
     demo_T = float(sum(p.demo_duration_s for p in model.primitives))
-    return SewingResult(tuple(outcomes), cfg, demo_T, margin)
+    return SewingResult(tuple(outcomes), cfg, demo_T, margin, plan.learnt_clearance_m, plan.design_hold)
 
 
 def reference_clearance(session: Session, reference) -> dict[str, float]:

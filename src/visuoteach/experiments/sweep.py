@@ -139,7 +139,8 @@ def _cell_line(seed: int, run_dir: Path) -> dict:
         "per_stitch": stitches,
         "cycle_time_s": sew.get("cycle_time_s"),
         "demo_duration_s": sew.get("demo_duration_s"),
-        "reference_clearance_m": sew.get("reference_clearance_m", {}),  # the learnt needle path's own
+        "reference_clearance_m": sew.get("reference_clearance_m", {}),  # the reproduced needle path's own
+        "learnt_clearance_m": sew.get("learnt_clearance_m", {}),  # and as learnt, before the design's hold
         "registration": s["sections"].get("registration", {}),
         "registration_checks": s["sections"].get("registration_checks", {}),
     }
