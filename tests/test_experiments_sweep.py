@@ -102,3 +102,20 @@ def test_a_cell_line_carries_its_figures_and_the_learnt_paths_clearance(tmp_path
     assert line["seed"] == 7 and line["task1_servo_mm"] == 0.4 and line["task1_aborted"] == 0.0
     assert line["successes"] == 0 and line["per_stitch"][0]["min_clearance_m"] == -1e-4
     assert line["reference_clearance_m"] == {"1": 2e-4}
+
+
+def test_as_learnt_reproduces_the_learnt_needle_path_in_every_cell(monkeypatch, tmp_path):
+    from visuoteach.cli import main
+
+    seen = []
+
+    def fake_sweep(out, cfg, **kw):
+        seen.append(cfg)
+        cells = [_cell(s, 1, 1, 0.3) for s in cfg.seeds]
+        return {"summary": summarise_cells(cells)}
+
+    monkeypatch.setattr("visuoteach.experiments.sweep.run_sweep", fake_sweep)
+    for flag, held in (([], True), (["--as-learnt"], False)):
+        assert main(["experiment", "sewing", "--cells", "2", "--stitches", "1", "-o", str(tmp_path), *flag]) == 0
+        cfg = seen.pop()
+        assert cfg.demo.hold_to_design is held and all(cfg.for_cell(s).hold_to_design is held for s in cfg.seeds)

@@ -45,6 +45,12 @@ def experiment() -> None:
 )  # fmt: skip
 @click.option("--no-servo", is_flag=True, help="Open loop through the registration (the paper's baseline).")
 @click.option(
+    "--as-learnt",
+    is_flag=True,
+    help="Reproduce the learnt needle path as it is (the paper's way); by default, where the needle is in the "
+    "wall it is held to the design's stitch placement with the most clearance, at the learnt pace.",
+)
+@click.option(
     "--no-worker", is_flag=True, help="Run every stitch in this process (by default half go to a second one)."
 )
 @click.option(
@@ -71,13 +77,14 @@ def sewing(
     seed: int,
     camera_rate: float,
     no_servo: bool,
+    as_learnt: bool,
     no_worker: bool,
     model: Path | None,
     output: Path,
 ) -> None:
     """Task 2: demonstrations seen by the cameras, learnt, and stitches reproduced by the robots."""
     if cells is not None:
-        _sweep(cells, seed, stitches, 0 if constant is None else constant, output, world)
+        _sweep(cells, seed, stitches, 0 if constant is None else constant, output, world, as_learnt)
         return
     constant = 2 if constant is None else constant
     from visuoteach.experiments.session import CellSetup
@@ -86,7 +93,9 @@ def sewing(
 
     cfg = ExperimentConfig(
         demos=demos,
-        sewing=SewingConfig(stitches=stitches, first=first, seed=seed, servo=not no_servo),
+        sewing=SewingConfig(
+            stitches=stitches, first=first, seed=seed, servo=not no_servo, hold_to_design=not as_learnt
+        ),
         constant_stitches=constant,
         setup=CellSetup(camera_rate_hz=camera_rate, world=world),
         model_path=model,
@@ -115,7 +124,7 @@ def sewing(
     console.print(f"wrote {output / 'sewing.json'} and {len(summary['figures'])} figures")
 
 
-def _sweep(cells: str, seed: int, stitches: int, constant: int, output: Path, world) -> None:
+def _sweep(cells: str, seed: int, stitches: int, constant: int, output: Path, world, as_learnt: bool = False) -> None:
     """``experiment sewing --cells``: the main job on each cell, one line per cell as it ends."""
     import os
     import time
@@ -127,7 +136,7 @@ def _sweep(cells: str, seed: int, stitches: int, constant: int, output: Path, wo
     from visuoteach.experiments.demo import DemoConfig
 
     quick = DemoConfig.quick()
-    demo = dataclasses.replace(quick, setup=dataclasses.replace(quick.setup, world=world))
+    demo = dataclasses.replace(quick, setup=dataclasses.replace(quick.setup, world=world), hold_to_design=not as_learnt)
     cfg = SweepConfig(seeds=seeds, stitches=stitches, constant_stitches=constant, demo=demo)
     t0 = time.perf_counter()
 

@@ -88,6 +88,10 @@ class DemoConfig:
         The needle's grasp measured by vision in every demonstration and before every stitch, as the paper
         does (:attr:`~visuoteach.experiments.stitches.SewingConfig.measure_grasp`); False assumes the
         design's grasp.
+    hold_to_design : bool
+        Task 2's learnt needle held to the design's stitch placement where it is in the wall
+        (:attr:`~visuoteach.experiments.stitches.SewingConfig.hold_to_design`, the default); False
+        reproduces it as learnt, the paper's way.
     """
 
     setup: CellSetup = field(default_factory=CellSetup)
@@ -96,6 +100,7 @@ class DemoConfig:
     stitches: int = 8
     constant_stitches: int = 1
     measure_grasp: bool = True
+    hold_to_design: bool = True
 
     @property
     def seed(self) -> int:
@@ -247,7 +252,9 @@ def run_demo(
             if not stitch_log and schedule == "variance":
                 stitch_log["truth"] = truth
 
-        sewing = SewingConfig(stitches=cfg.stitches, seed=cfg.seed, measure_grasp=cfg.measure_grasp)
+        sewing = SewingConfig(
+            stitches=cfg.stitches, seed=cfg.seed, measure_grasp=cfg.measure_grasp, hold_to_design=cfg.hold_to_design
+        )
         try:
             sew, const = run_stitches_shared(
                 session,

@@ -239,6 +239,7 @@ def run_sweep(
             "setup": {**vars(config.demo.setup), "world": config.demo.setup.world.name},
             "trajectory": {k: v for k, v in vars(config.demo.trajectory).items() if k != "demo_seed"},
             "demonstrations": config.demo.demonstrations,
+            "hold_to_design": config.demo.hold_to_design,
         },
         "summary": summarise_cells(cells),
         "per_cell": cells,
