@@ -35,3 +35,18 @@ def yaml_problem(exc: Exception) -> str:
     problem = getattr(exc, "problem", None) or " ".join(str(exc).split())
     where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
     return f"{where}{' '.join(str(problem).split())}"
+
+
+def read_yaml(path, error: type[InvalidInputError] = InvalidInputError):
+    """The YAML document in the file ``path`` (None for an empty one); a file that is not UTF-8 text or not
+    YAML is an ``error`` naming the file, on one line (:func:`yaml_problem`)."""
+    import yaml
+
+    try:
+        return yaml.safe_load(path.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise error(f"{path}: not UTF-8 text (byte {exc.start})") from None
+    except yaml.YAMLError as exc:
+        raise error(f"{path}: not valid YAML ({yaml_problem(exc)})") from None
+    except RecursionError:
+        raise error(f"{path}: YAML nested too deep") from None

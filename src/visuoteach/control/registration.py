@@ -24,7 +24,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from visuoteach.control._so3 import rot_exp
 from visuoteach.control.driver import Clock, JointLimitError, RobotDriver, UnreachableError
-from visuoteach.errors import DataNotFoundError, DegenerateInputError, InvalidInputError, yaml_problem
+from visuoteach.errors import DataNotFoundError, DegenerateInputError, InvalidInputError, read_yaml
 from visuoteach.geometry import PoseRegistration, register_poses, se3
 from visuoteach.geometry.handeye import HandEyeRegistration, register_hand_eye
 from visuoteach.vision.records import ToolPose
@@ -436,14 +436,7 @@ def _register_once(driver, clock, source, tool, targets, lever_m, seed, mount, c
 # -- the registration file ------------------------------------------------------------------------------
 def _read_doc(path: Path) -> dict:
     """The YAML mapping in ``path``; a file that is not one is a :class:`RegistrationFileError`."""
-    try:
-        doc = yaml.safe_load(path.read_bytes().decode("utf-8"))
-    except UnicodeDecodeError as e:
-        raise RegistrationFileError(f"{path}: not UTF-8 text (byte {e.start})") from None
-    except yaml.YAMLError as e:
-        raise RegistrationFileError(f"{path}: not valid YAML ({yaml_problem(e)})") from None
-    except RecursionError:
-        raise RegistrationFileError(f"{path}: YAML nested too deep") from None
+    doc = read_yaml(path, RegistrationFileError)
     if doc is None:
         return {}
     if not isinstance(doc, dict):

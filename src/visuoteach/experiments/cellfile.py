@@ -48,14 +48,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from visuoteach.bus.robots.settings import adapter_settings
 from visuoteach.control.registration import REGISTRATION_KEYS
 from visuoteach.control.roles import Layout, Roles
-from visuoteach.errors import DataNotFoundError, InvalidInputError
+from visuoteach.errors import DataNotFoundError, InvalidInputError, read_yaml
 from visuoteach.geometry import se3
 
 __all__ = ["FILE_VERSION", "CameraEntry", "CellFile", "RobotEntry", "load_cell"]
@@ -182,12 +181,7 @@ def load_cell(path: str | Path) -> CellFile:
     path = Path(path)
     if not path.is_file():
         raise DataNotFoundError(f"cell file {path} not found")
-    try:
-        doc = yaml.safe_load(path.read_bytes().decode("utf-8"))
-    except UnicodeDecodeError as exc:
-        raise InvalidInputError(f"{path}: not UTF-8 text (byte {exc.start})") from None
-    except yaml.YAMLError as exc:
-        raise InvalidInputError(f"{path}: not valid YAML ({' '.join(str(exc).split())})") from None
+    doc = read_yaml(path)
     if not isinstance(doc, dict):
         raise InvalidInputError(f"{path}: expected a mapping with cameras, robots and roles")
     _known(doc, _TOP, str(path))

@@ -84,7 +84,7 @@ import yaml
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from visuoteach.errors import DataNotFoundError, InvalidInputError, yaml_problem
+from visuoteach.errors import DataNotFoundError, InvalidInputError, read_yaml
 from visuoteach.geometry import se3
 from visuoteach.vision.boards import CharucoSpec, GridboardSpec, MarkerBoardSpec, board_marker_poses
 from visuoteach.vision.dictionary import canonical_spec, dictionary_size, spec_label
@@ -487,12 +487,7 @@ def load_tools(path: str | Path | None = None) -> dict[str, ToolBody]:
     path = Path(path) if path is not None else default_tools_path()
     if not path.is_file():
         raise DataNotFoundError(f"tool file {path} not found")
-    try:
-        doc = yaml.safe_load(path.read_bytes().decode("utf-8"))
-    except UnicodeDecodeError as exc:
-        raise InvalidInputError(f"{path}: not UTF-8 text (byte {exc.start})") from None
-    except yaml.YAMLError as exc:
-        raise InvalidInputError(f"{path}: not valid YAML ({yaml_problem(exc)})") from None
+    doc = read_yaml(path)
     if not isinstance(doc, dict) or not isinstance(doc.get("tools"), dict) or not doc["tools"]:
         raise InvalidInputError(f"{path}: expected a mapping with a non-empty 'tools' mapping")
     version = doc.get("version", FILE_VERSION)
