@@ -15,6 +15,8 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
 
@@ -32,6 +34,24 @@ def _vision_grasps(doc: dict) -> str:
     """How many of the stitches had their grasp measured by vision (the others fell back to the design's)."""
     sources = [st.get("grasp_source") for c in doc.get("per_cell", []) for st in c["per_stitch"]]
     return f"{sum(g == 'vision' for g in sources)} of {len(sources)}"
+
+
+def _clearance_line(doc: dict, label: str) -> list[str]:
+    """The needle path's own wall clearance over the cells, as learnt and as reproduced (sweeps that give it)."""
+    c = doc["summary"].get("needle_path_clearance_m")
+    if not c or not c.get("learnt"):
+        return []
+
+    def span(d: dict) -> str:
+        v = 1e3 * np.array(list(d.values()))
+        return f"{v.min():.3f}-{v.max():.3f} mm (median {np.median(v):.3f})"
+
+    held = "held to the design's placement" if doc["settings"].get("hold_to_design", False) else "as learnt"
+    return [
+        f"{label}: the needle path's own smallest wall clearance per cell, as learnt {span(c['learnt'])}, as "
+        f"reproduced ({held}) {span(c['reproduced'])}.",
+        "",
+    ]
 
 
 def _sweep_rows(doc: dict, label: str) -> list[str]:
@@ -79,6 +99,8 @@ def tables() -> str:
         for name, label in sweeps:
             out += _sweep_rows(_load(name), label)
         out.append("")
+        for name, label in sweeps:
+            out += _clearance_line(_load(name), label)
         out.append(
             "Task 2 is judged by the sewing check on the simulator's truth; Task 1's error is the tool's true "
             "pose against the reference (DTW-aligned). The ideal world is the kind cell (exact cameras, "

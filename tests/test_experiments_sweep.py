@@ -68,6 +68,15 @@ def test_the_summary_counts_the_stitches_whose_grasp_vision_did_not_measure():
     assert t2["grasp_fallbacks"] == {why: 3, "not loaded": 1}
 
 
+def test_the_summary_gives_each_cells_needle_path_clearance_as_learnt_and_as_reproduced():
+    cells = [_cell(1, 10, 10, 0.3), _cell(2, 10, 10, 0.4), _cell(3, 0, 1, 0.4)]
+    cells[0] |= {"learnt_clearance_m": {"insert": 2e-4, "pull": 3e-4}, "reference_clearance_m": {"insert": 5.9e-4}}
+    cells[1] |= {"learnt_clearance_m": {"insert": 1e-4}, "reference_clearance_m": {"insert": 5.8e-4}}
+    cells[2] |= {"learnt_clearance_m": {}, "reference_clearance_m": {}}  # refused: nothing computed
+    c = summarise_cells(cells)["needle_path_clearance_m"]
+    assert c == {"learnt": {"1": 2e-4, "2": 1e-4}, "reproduced": {"1": 5.9e-4, "2": 5.8e-4}}
+
+
 def test_each_cell_runs_the_main_job_with_its_own_seed():
     cfg = SweepConfig(seeds=(7, 9), stitches=4)
     c = cfg.for_cell(9)

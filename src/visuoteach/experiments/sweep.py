@@ -190,6 +190,12 @@ def summarise_cells(cells: Sequence[dict]) -> dict:
             "servo_x2_mm_mean": float(np.nanmean([c["task1_servo_x2_mm"] for c in cells])),
             "cells_without_a_servo_figure": [c["seed"] for c in cells if not math.isfinite(c["task1_servo_mm"])],
         },
+        # Per cell, the needle path's own smallest wall clearance (m), as learnt and as reproduced (held to the
+        # design's placement, SewingConfig.hold_to_design): the margin each cell's needle error had to fit in.
+        "needle_path_clearance_m": {
+            which: {str(c["seed"]): min(c[key].values()) for c in cells if c.get(key)}
+            for which, key in (("learnt", "learnt_clearance_m"), ("reproduced", "reference_clearance_m"))
+        },
         "registrations_flagged": {s: f for s, f in flagged.items() if f},
         "start_postures_planned": [
             f"cell {c['seed']} stitch {st['index']} robot {r}: {how}"
