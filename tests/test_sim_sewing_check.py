@@ -348,7 +348,7 @@ def test_arc_clearance_of_a_placement_is_the_clearance_it_was_planned_with():
 
     from visuoteach.control.reference import PrimitiveReference, TaskReference, ToolTrack
     from visuoteach.experiments.session import SEWING_ROLES
-    from visuoteach.experiments.stitches import reference_clearance
+    from visuoteach.experiments.stitch_refinement import reference_clearance
     from visuoteach.sim.stitch import plan_visible_stitch
     from visuoteach.vision.mandrel_wall import arc_clearance
     from visuoteach.vision.sewing import load_sewing_objects

@@ -42,7 +42,7 @@ from visuoteach.vision.mandrel_wall import arc_clearance
 from visuoteach.vision.sewing import MandrelDesign, NeedleSpec
 from visuoteach.vision.stitch_geometry import StitchGeometry, solve_stitch_geometry
 
-__all__ = ["ENGAGE_M", "MAX_CORRECTION", "Refinement", "refine_on_design"]
+__all__ = ["ENGAGE_M", "MAX_CORRECTION", "Refinement", "reference_clearance", "refine_on_design"]
 
 #: Where the correction is whole (the arc within 0.5 mm of the outer surface, or inside it) and where it
 #: has faded out (3 mm): the needle's last approach is a few millimetres, its correction tenths of one.
@@ -179,3 +179,27 @@ def refine_on_design(
     )
     out = replace(reference, primitives=held)
     return out, Refinement(True, why, tilt, geom.clearance_m, learnt, refined, shift, turn)
+
+
+def reference_clearance(session, reference) -> dict[str, float]:
+    """Per primitive that moves the grasped object (the needle), the smallest distance between the wire's
+    surface and the mandrel's wall along the learnt path itself (m; negative: the reference goes through
+    the wall), by the design alone (:func:`~visuoteach.vision.mandrel_wall.arc_clearance`).
+
+    It is what a perfect reproduction would clear: a reproduction's needle error must fit in it. No
+    ground truth is read, so a real cell knows it before its first stitch. The task is learnt in the
+    frame of pair 0 (the stitch frame of any pair is carried onto it, :func:`_stitch`), so the paths are
+    checked there. ``session``: anything with the task's ``roles``, ``design`` and ``needle`` (a
+    :class:`~visuoteach.experiments.session.Session`).
+    """
+    roles = session.roles
+    out: dict[str, float] = {}
+    for prim in reference.primitives:
+        paths = [
+            tr.T_frame_target
+            for tr in prim.tracks
+            if tr.target == roles.object and tr.frame == roles.task_frame and not tr.static
+        ]
+        if paths:
+            out[prim.name] = min(arc_clearance(session.design, session.needle, T)[0] for T in paths)
+    return out

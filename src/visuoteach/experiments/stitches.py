@@ -15,12 +15,14 @@ a little (the mandrel pose varies); the needle is loaded in the initial holder's
 simulator with a random grasp offset; with ``SewingConfig.measure_grasp`` the holder shows it to the cameras
 at :func:`~visuoteach.experiments.needle_grasp.needle_view_pose`, away from the mandrel, the grasp is measured
 there by vision and the holder returns to its start); the executor runs the task's primitives
-(:func:`~visuoteach.control.taskref.task_reference`) under servoing, in the frame ``T_cam_mandrel @
-T_mandrel_stitch(pair) @ inv(T_mandrel_stitch(0))`` from the tracked mandrel. Between primitives the grasps
-follow the handovers (the new holder's grasp from the two drivers' tracked poses while both hold the needle,
-:func:`handover_grasps`). The harness logs the ground truth and judges the stitch (the simulator's sewing
-check, :func:`~visuoteach.sim.check_stitch`); an executor abort fails the stitch with the executor's reason
-(:data:`EXECUTOR_REASONS`). Seeds per stitch (grasp, mandrel pose, camera noise) are recorded in the result.
+(:func:`~visuoteach.control.taskref.task_reference`, the needle held to the design's stitch placement where it
+is in the wall: :func:`~visuoteach.experiments.stitch_refinement.refine_on_design`) under servoing, in the
+frame ``T_cam_mandrel @ T_mandrel_stitch(pair) @ inv(T_mandrel_stitch(0))`` from the tracked mandrel.
+Between primitives the grasps follow the handovers (the new holder's grasp from the two drivers' tracked
+poses while both hold the needle, :func:`handover_grasps`). The harness logs the ground truth and judges the
+stitch (the simulator's sewing check, :func:`~visuoteach.sim.check_stitch`); an executor abort fails the
+stitch with the executor's reason (:data:`EXECUTOR_REASONS`). Seeds per stitch (grasp, mandrel pose, camera
+noise) are recorded in the result.
 """
 
 from __future__ import annotations
@@ -46,12 +48,11 @@ from visuoteach.experiments.postures import (
     task_start_q,
 )
 from visuoteach.experiments.session import Session, VisionSource
-from visuoteach.experiments.stitch_refinement import refine_on_design
+from visuoteach.experiments.stitch_refinement import reference_clearance, refine_on_design
 from visuoteach.geometry import se3
 from visuoteach.learn.task import TaskModel
 from visuoteach.sim.cell import JAW_OPEN_RAD, JAW_SPEED_RAD_S
 from visuoteach.sim.sewing_check import SewingTolerances, StitchResult
-from visuoteach.vision.mandrel_wall import arc_clearance
 
 __all__ = [
     "EXECUTOR_REASONS",
@@ -248,9 +249,10 @@ class SewingResult:
     """The stitches of a run and its settings.
 
     ``reference_clearance_m``: per primitive that moves the needle, the reproduced needle path's own
-    smallest wall clearance (:func:`reference_clearance`; empty where not computed, a refused run);
-    ``learnt_clearance_m`` the same of the learnt path before it was held to the design, and
-    ``design_hold`` what holding it did, or why it did not (``SewingConfig.hold_to_design``).
+    smallest wall clearance (:func:`~visuoteach.experiments.stitch_refinement.reference_clearance`; empty
+    where not computed, a refused run); ``learnt_clearance_m`` the same of the learnt path before it was
+    held to the design, and ``design_hold`` what holding it did, or why it did not
+    (``SewingConfig.hold_to_design``).
     """
 
     stitches: tuple[StitchOutcome, ...]
@@ -396,29 +398,6 @@ def run_stitches(
         harness.end_run()
     demo_T = float(sum(p.demo_duration_s for p in model.primitives))
     return SewingResult(tuple(outcomes), cfg, demo_T, margin, plan.learnt_clearance_m, plan.design_hold)
-
-
-def reference_clearance(session: Session, reference) -> dict[str, float]:
-    """Per primitive that moves the grasped object (the needle), the smallest distance between the wire's
-    surface and the mandrel's wall along the learnt path itself (m; negative: the reference goes through
-    the wall), by the design alone (:func:`~visuoteach.vision.mandrel_wall.arc_clearance`).
-
-    It is what a perfect reproduction would clear: a reproduction's needle error must fit in it. No
-    ground truth is read, so a real cell knows it before its first stitch. The task is learnt in the
-    frame of pair 0 (the stitch frame of any pair is carried onto it, :func:`_stitch`), so the paths are
-    checked there.
-    """
-    roles = session.roles
-    out: dict[str, float] = {}
-    for prim in reference.primitives:
-        paths = [
-            tr.T_frame_target
-            for tr in prim.tracks
-            if tr.target == roles.object and tr.frame == roles.task_frame and not tr.static
-        ]
-        if paths:
-            out[prim.name] = min(arc_clearance(session.design, session.needle, T)[0] for T in paths)
-    return out
 
 
 def refused(config: SewingConfig, model: TaskModel, why: str, n_pairs: int) -> SewingResult:
@@ -615,4 +594,3 @@ def handover_grasps(
     if po is None or pn is None or not (po.ok and pn.ok):
         return {**grasps, new: T_old}  # nothing better; the executor will hold for vision anyway
     return {old: T_old, new: se3.inv(pn.T_cam_tool) @ po.T_cam_tool @ T_old}
-
