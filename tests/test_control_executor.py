@@ -464,7 +464,8 @@ def test_a_slower_approach_turn_keeps_a_trailing_servo_under_the_speed_stop():
         T = np.stack([se3.from_rotvec([0.7, 0.7, 0.0], [0.0, 0.0, 0.0])] * 11)  # a turn, the tool frame fixed
         task = TaskReference((PrimitiveReference("p", (ToolTrack("A", np.linspace(0, 0.5, 11), T, frame="start"),)),))
         ex = Executor(
-            {"A": robot}, clock, lambda: [], tools={"A": "driver_a"}, T_cam_base={"A": T_cam_base}, servo=False,
+            {"A": _WithoutJointBound(robot)}, clock, lambda: [], tools={"A": "driver_a"}, T_cam_base={"A": T_cam_base},
+            servo=False,
             step_from_command=True, approach_angular_speed_rad_s=w, approach_timeout_s=6.0,
             safety=SafetyConfig(max_tool_speed_m_s=10.0),  # measure the speed instead of stopping on it
         )  # fmt: skip
@@ -478,6 +479,128 @@ def test_a_slower_approach_turn_keeps_a_trailing_servo_under_the_speed_stop():
             {"A": robot}, clock, lambda: [], tools={"A": "driver_a"}, T_cam_base={"A": T_cam_base},
             approach_angular_speed_rad_s=0.0,
         )  # fmt: skip
+
+
+class _WithoutJointBound:
+    """A robot that does not give its joint acceleration limits (the executor's approaches then have only the
+    tool's bounds)."""
+
+    joint_acceleration_limits = None
+
+    def __init__(self, robot):
+        self._robot = robot
+
+    def __getattr__(self, name):
+        return getattr(self._robot, name)
+
+
+def test_near_the_wrists_singularity_an_approach_keeps_the_joints_inside_their_limits():
+    """Why the joint-space bound of approaches (``APPROACH_JOINT_SHARE``): with joint 6 at 0.15 rad (the wrist
+    nearly stretched), a turn of the tool about its ``x`` at the approach's 0.5 rad/s asks joints 5 and 7 to
+    turn against each other with set-point accelerations several times the realistic FRI servo's limits; the
+    joints fall behind and the tool catches up fast. Bounded by the arm's own limits through its inverse
+    kinematics, the set-points stay near them and the tool stays slow (the turn takes longer)."""
+    from visuoteach.experiments.postures import go_to
+    from visuoteach.sim import SimClock, SimRobot, build_cell, sewing_cell
+    from visuoteach.sim.dynamics import RobotWorld
+
+    got = {}
+    for bound in (False, True):
+        cell = build_cell(sewing_cell("robots", seed=3, robots=RobotWorld(servo=True)))
+        robot, clock = SimRobot(cell, "A"), SimClock(cell)
+        q = cell.arms["A"].q_home.copy()
+        q[5] = 0.15
+        go_to(robot, clock, q)
+        clock.sleep_until(clock.now() + 0.5)
+        T_cam_base = se3.inv(cell.T_world_cam()) @ robot.true_T_world_base()
+        T_start = T_cam_base @ robot.state().T_base_ee @ robot.T_ee_tool
+        T = np.stack([se3.from_rotvec([0.8, 0.0, 0.0])] * 11)
+        task = TaskReference((PrimitiveReference("p", (ToolTrack("A", np.linspace(0, 0.5, 11), T, frame="start"),)),))
+        set_points = []
+        command = robot.command_joints  # flange commands end here too
+
+        def recorded(q, command=command, set_points=set_points):
+            command(q)
+            set_points.append(np.asarray(q, dtype=float).copy())
+
+        robot.command_joints = recorded
+        ex = Executor(
+            {"A": robot if bound else _WithoutJointBound(robot)}, clock, lambda: [], tools={"A": "driver_a"},
+            T_cam_base={"A": T_cam_base}, servo=False, step_from_command=True, approach_angular_speed_rad_s=0.5,
+            approach_timeout_s=8.0, safety=SafetyConfig(max_tool_speed_m_s=10.0),
+        )  # fmt: skip
+        res = ex.run(task, frames={"start": T_start})
+        assert res.ok, res.outcomes[0].detail
+        acc = np.abs(np.diff(np.array(set_points), 2, axis=0)) / ex.dt**2
+        p = res.traces["A"].T_base_tool[:, :3, 3]
+        got[bound] = (
+            float((acc / robot.joint_acceleration_limits).max()),
+            float(np.max(np.linalg.norm(np.diff(p, axis=0), axis=1)) / ex.dt),
+        )
+    (acc_free, peak_free), (acc_bound, peak_bound) = got[False], got[True]
+    assert acc_free > 4.0 and acc_bound < 2.0, got  # the driver's own IK resolves the elbow a little otherwise
+    assert peak_bound < 0.02 < 0.1 < peak_free, got
+
+
+def test_a_reference_that_turns_the_wrist_fast_is_slowed_to_the_joints_limits():
+    """Why the reference's clock also slows for the joints (``Executor._joint_ratio``): near the wrist's
+    singularity a reference that turns the tool 0.8 rad about its ``x`` in 0.8 s is slow for the tool's
+    bounds but asks joints 5 and 7 for accelerations far beyond the realistic FRI servo's: the joints fall
+    centimetres behind and the executor stops. A robot that gives its limits has the reference played
+    slower there, and its set-points stay near them."""
+    from visuoteach.experiments.postures import go_to
+    from visuoteach.sim import SimClock, SimRobot, build_cell, sewing_cell
+    from visuoteach.sim.dynamics import RobotWorld
+
+    got = {}
+    for bound in (False, True):
+        cell = build_cell(sewing_cell("robots", seed=3, robots=RobotWorld(servo=True)))
+        robot, clock = SimRobot(cell, "A"), SimClock(cell)
+        q = cell.arms["A"].q_home.copy()
+        q[5] = 0.15
+        go_to(robot, clock, q)
+        clock.sleep_until(clock.now() + 0.5)
+        T_cam_base = se3.inv(cell.T_world_cam()) @ robot.true_T_world_base()
+        T_start = T_cam_base @ robot.state().T_base_ee @ robot.T_ee_tool
+        t = np.linspace(0.0, 0.8, 81)
+        T = se3.from_rotvec(np.outer(t, [1.0, 0.0, 0.0]))
+        task = TaskReference((PrimitiveReference("p", (ToolTrack("A", t, T, frame="start"),)),))
+        set_points = []
+        command = robot.command_joints
+
+        def recorded(q, command=command, set_points=set_points):
+            command(q)
+            set_points.append(np.asarray(q, dtype=float).copy())
+
+        robot.command_joints = recorded
+        ex = Executor(
+            {"A": robot if bound else _WithoutJointBound(robot)}, clock, lambda: [], tools={"A": "driver_a"},
+            T_cam_base={"A": T_cam_base}, servo=False, step_from_command=True, approach_angular_speed_rad_s=0.5,
+            safety=SafetyConfig(max_tool_speed_m_s=10.0),
+        )  # fmt: skip
+        res = ex.run(task, frames={"start": T_start})
+        # After the first ticks (where the flange commands' null-space pull starts the elbow, bound or not).
+        acc = np.abs(np.diff(np.array(set_points[20:]), 2, axis=0)) / ex.dt**2
+        got[bound] = (res.outcomes[0], float((acc / robot.joint_acceleration_limits).max()))
+    (free, _), (held, acc_held) = got[False], got[True]
+    assert not free.ok and free.reason == "divergence", free.detail
+    # Near the bound's half of the limits: its joints are the robot's inverse kinematics', the driver's
+    # flange commands resolve the elbow a little otherwise.
+    assert held.ok and acc_held < 2.0, (held.detail, acc_held)
+    assert held.t_end - held.t_start > 0.8 + 0.3  # the turn took longer: its clock slowed for the joints
+
+
+def test_the_joint_share_keeps_the_velocity_change_and_the_speed_inside_their_bounds():
+    from visuoteach.control.executor import _joint_share
+
+    dv, vmax = np.array([0.1, 0.1]), np.array([2.0, 2.0])
+    assert _joint_share(np.array([1.05, 0.05]), np.array([1.0, 0.0]), dv, vmax) == 1.0  # within both: unchanged
+    s = _joint_share(np.array([0.1, 0.4]), np.zeros(2), dv, vmax)  # joint 2 may gain 0.1 rad/s: a quarter
+    assert s == pytest.approx(0.25)
+    assert _joint_share(np.array([8.0, 0.0]), np.zeros(2), np.array([9.0, 9.0]), vmax) == 0.25  # the speed bound
+    # Joint 1 must keep most of its 1 rad/s, joint 2 may not gain 0.4: no share meets both; the one that
+    # exceeds them least (relative to the allowed change), 1/1.4 on the grid of 1/40.
+    assert _joint_share(np.array([1.0, 0.4]), np.array([1.0, 0.0]), dv, vmax) == pytest.approx(0.725)
 
 
 def test_stepping_from_the_measured_pose_rings_on_a_trailing_servo():

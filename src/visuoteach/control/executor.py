@@ -69,6 +69,14 @@ _ZERO6 = np.zeros(6)
 #: the joint accelerations a saturated approach asks for (the square of its speed) are a quarter
 #: (Executor's ``approach_angular_speed_rad_s``).
 TRAILING_APPROACH_ANGULAR_SPEED_RAD_S = 0.5
+#: The share of a robot's joint speed and acceleration limits an approach's (or settle's) flange commands may
+#: ask for, for a robot that gives its acceleration limits (``joint_acceleration_limits``: an arm whose servo
+#: accelerates within them and trails its set-points). The tool's speed bounds alone do not keep the joints
+#: inside theirs: near the wrist's singularity a turn of the tool at 0.5 rad/s turned joints 5 and 7 against
+#: each other at about 1 rad/s, joint 5's set-point asked 30-36 rad/s^2 of its 12.2, fell 67 mrad behind and
+#: caught up past the 0.25 m/s speed stop (realistic cell 7001, the x2 trial). At half its limits the servo
+#: keeps room for its own corrections (its braking curve plans with 0.7 of them, ``sim.dynamics``).
+APPROACH_JOINT_SHARE = 0.5
 
 
 @dataclass(frozen=True)
@@ -234,6 +242,14 @@ class _Robot:
         mount = driver.T_ee_tool if T_ee_tool is None else T_ee_tool
         self.T_ee_tool = se3.as_pose(np.asarray(mount, dtype=float), f"T_ee_tool of robot {name}")
         self.limits_q = np.asarray(driver.joint_limits, dtype=float)
+        # The joint-space bound of approach and settle commands (Executor._joint_bounded): the arm's
+        # acceleration and speed limits where it gives them and can solve its inverse kinematics.
+        amax = getattr(driver, "joint_acceleration_limits", None)
+        self.joint_bound = None
+        if amax is not None and hasattr(driver, "flange_solution") and hasattr(driver, "joint_set_point"):
+            self.joint_bound = (np.asarray(amax, dtype=float), np.asarray(driver.joint_speed_limits, dtype=float))
+        self.q_prev: NDArray | None = None  # the set-point before the last command, and that command's time
+        self.t_q_cmd = -math.inf
         self.kf = DualRateKalman(*kf_args[:2], **kf_args[2])
         self.pbvs = PBVS(self.T_ee_tool, limits)
         self.approach_limits = limits  # the PBVS limits away from the reference (Executor's approach bound)
@@ -472,10 +488,12 @@ class Executor:
 
     def _retime(self, plan: dict) -> None:
         """Slow the primitive's reference clock where following it would ask a robot for more than
-        ``speed_fraction`` of its servo's speed limits (a speed override, shared by all robots so they stay
-        in step): reference time then runs at ``1 / f`` of the clock, ``f`` the largest ratio of reference
-        to allowed speed over the robots, with ramps of ``0.2 s`` on the clock. The path is unchanged; without it the
-        servo saturates and the tool lags its reference (a fast roll of a driver lagging by tens of degrees)."""
+        ``speed_fraction`` of its servo's speed limits, or (a robot that gives its joint acceleration limits)
+        more than :data:`APPROACH_JOINT_SHARE` of its joints' (:meth:`_joint_ratio`): a speed override, shared
+        by all robots so they stay in step: reference time then runs at ``1 / f`` of the clock, ``f`` the
+        largest ratio of reference to allowed speed over the robots, with ramps of ``0.2 s`` on the clock. The
+        path is unchanged; without it the servo saturates and the tool lags its reference (a fast roll of a
+        driver lagging by tens of degrees)."""
         moving = [p for p in plan.values() if not p["track"].static and len(p["targets"]) > 1]
         if not moving or self.speed_fraction is None:
             return
@@ -488,6 +506,9 @@ class Executor:
                 np.linalg.norm(tw[:, :3], axis=1) / (self.speed_fraction * lim.max_speed_m_s),
                 np.linalg.norm(tw[:, 3:], axis=1) / (self.speed_fraction * lim.max_angular_speed_rad_s),
             )
+            joints = self._joint_ratio(self.robots[p["track"].robot], p["targets"])
+            if joints is not None:
+                ratio = np.maximum(ratio, joints)
             f[: len(ratio)] = np.maximum(f[: len(ratio)], ratio)
         if f.max() <= 1.0:
             return
@@ -506,6 +527,35 @@ class Executor:
             q = np.minimum(new_ref, ref_t[k - 1])
             p["targets"] = se3.resample(ref_t[:k], p["targets"], q)
             p["twists"] = reference_twists(p["targets"], self.dt)
+
+    def _joint_ratio(self, r: _Robot, targets: NDArray[np.float64], every_s: float = 0.02) -> NDArray | None:
+        """Per reference sample (``dt`` apart), how many times faster than :data:`APPROACH_JOINT_SHARE` of the
+        robot's joint speed and acceleration limits following the tool targets (camera frame) would turn its
+        joints: the joints by its own inverse kinematics every ``every_s`` along them (through the
+        registration), from the present set-point; an acceleration ``f`` times over its bound needs the
+        clock slowed by ``sqrt(f)``. None for a robot without a joint bound, or where the kinematics fail
+        (the run then says why)."""
+        if r.joint_bound is None or len(targets) < 3:
+            return None
+        amax, vmax = r.joint_bound
+        k = max(1, round(every_s / self.dt))
+        idx = np.unique(np.r_[np.arange(0, len(targets), k), len(targets) - 1])
+        T_base_ee = se3.inv(r.T_cam_base) @ targets[idx] @ se3.inv(r.T_ee_tool)
+        q = [np.asarray(r.driver.joint_set_point, dtype=float)]
+        try:
+            for T in T_base_ee:
+                q.append(r.driver.inverse_kinematics(T, q[-1]))
+        except (JointLimitError, UnreachableError):
+            return None
+        q = np.array(q[1:])
+        t = idx * self.dt
+        qd = np.gradient(q, t, axis=0)
+        qdd = np.gradient(qd, t, axis=0)
+        f = np.maximum(
+            (np.abs(qd) / (APPROACH_JOINT_SHARE * vmax)).max(axis=1),
+            np.sqrt((np.abs(qdd) / (APPROACH_JOINT_SHARE * amax)).max(axis=1)),
+        )
+        return np.interp(np.arange(len(targets)), idx, f)
 
     def _plan_track(self, prim: PrimitiveReference, tr: ToolTrack, frames, grasps) -> dict:
         where = f"primitive {prim.name!r}, robot {tr.robot!r}"
@@ -652,10 +702,45 @@ class Executor:
             cmd = r.pbvs.step(self.dt, est, T_target, base, p["twists"][i])
         else:
             cmd = r.pbvs.step(self.dt, est, T_target, base, _ZERO6, limits=r.approach_limits)
-        self._command(r, cmd)
+            if r.joint_bound is not None:
+                cmd = self._joint_bounded(r, base, cmd, t)
+        if cmd is not None:
+            self._command(r, cmd)
         p["target"] = T_target
         r.log.append((t, r.T_bt, est, T_target, self._k_prim))
         return r.pbvs.error_m, r.pbvs.error_rad
+
+    def _joint_bounded(self, r: _Robot, T_base_tool, cmd: NDArray[np.float64], t: float) -> NDArray[np.float64]:
+        """An approach's (or settle's) flange command slowed, where need be, until the joint velocity and
+        its change since the last command stay within :data:`APPROACH_JOINT_SHARE` of the arm's limits: the
+        joints the driver's own flange command would set (``flange_solution``) against its last two
+        set-points; the path is the same, the twist shorter. The tool's bounds are Cartesian; near a
+        singularity they ask the joints for more than they can do (:data:`APPROACH_JOINT_SHARE`'s note).
+        Returns the flange command, or None when the bounded command went to the joints already."""
+        dt, drv = self.dt, r.driver
+        amax, vmax = r.joint_bound
+        q0 = drv.joint_set_point
+        # The set-point's velocity: from the one before the last command, when that was the last tick's.
+        known = r.q_prev is not None and abs(t - r.t_q_cmd - dt) < 0.5 * dt
+        try:
+            q1 = drv.flange_solution(cmd)
+        except (JointLimitError, UnreachableError):
+            return cmd  # the command path says why
+        v, v_prev = (q1 - q0) / dt, (q0 - r.q_prev) / dt if known else (q1 - q0) / dt
+        share = _joint_share(v, v_prev, APPROACH_JOINT_SHARE * amax * dt, APPROACH_JOINT_SHARE * vmax)
+        if share >= 1.0:
+            return cmd
+        self._check_workspace(r, cmd)
+        r.q_prev, r.t_q_cmd = q0, t
+        r.pbvs.slowed(share, dt, T_base_tool)  # the twist the next tick starts from
+        q = q0 + share * (q1 - q0)
+        try:
+            drv.command_joints(q)
+        except JointLimitError as e:
+            raise _Abort("joint_limit", r.name, str(e)) from e
+        if self.step_from_command:
+            r.T_cmd_tool = drv.forward_kinematics(q) @ r.T_ee_tool
+        return None
 
     def _check_divergence(self, n: str, e_m: float, t: float, ph: dict) -> None:
         """Abort when the servo error stays well above the best it reached in this phase."""
@@ -713,7 +798,7 @@ class Executor:
                 r.n_frames += 1
                 r.meas.append((pose.t, pose.T_cam_tool, r.kf.robot_pose_at(pose.t)))
 
-    def _command(self, r: _Robot, T_base_ee: NDArray[np.float64]) -> None:
+    def _check_workspace(self, r: _Robot, T_base_ee: NDArray[np.float64]) -> None:
         box = self.safety.workspace_m.get(r.name)
         if box is not None:
             p = (T_base_ee @ r.T_ee_tool)[:3, 3]
@@ -723,6 +808,11 @@ class Executor:
                     "workspace", r.name,
                     f"robot {r.name}: commanded tool position {np.round(p, 4).tolist()} m leaves its workspace box",
                 )  # fmt: skip
+
+    def _command(self, r: _Robot, T_base_ee: NDArray[np.float64]) -> None:
+        self._check_workspace(r, T_base_ee)
+        if r.joint_bound is not None:  # the set-point before this command (the joint bound's velocity)
+            r.q_prev, r.t_q_cmd = r.driver.joint_set_point, self.clock.now()
         try:
             r.driver.command_flange(T_base_ee)
         except JointLimitError as e:
@@ -791,3 +881,14 @@ def reproduce(
     """
     ex = Executor(robots, clock, source, tools=tools, T_cam_base=T_cam_base, servo=servo, **executor_kwargs)
     return ex.run(task, frames=frames, grasps=grasps, on_primitive=on_primitive, stop_on_abort=stop_on_abort)
+
+
+def _joint_share(v, v_prev, dv_max, v_max) -> float:
+    """The largest share ``s`` (0-1) of a joint velocity ``v`` with ``|s v - v_prev| <= dv_max`` and
+    ``|s v| <= v_max`` on every joint; where none meets all (a stop faster than the limits allow), the share
+    that exceeds them least (relative to ``dv_max``)."""
+    s = np.linspace(0.0, 1.0, 41)[:, None]
+    over = np.maximum(np.abs(s * v - v_prev) - dv_max, 0.0) / dv_max + np.maximum(np.abs(s * v) - v_max, 0.0) / v_max
+    worst = over.max(axis=1)
+    ok = np.flatnonzero(worst <= 0.0)
+    return float(s[ok[-1], 0]) if len(ok) else float(s[np.argmin(worst), 0])

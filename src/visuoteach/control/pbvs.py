@@ -259,6 +259,13 @@ class PBVS:
         self._ref_prev = None
         return self._moved(T_base_tool, dt)
 
+    def slowed(self, share: float, dt: float, T_base_tool: NDArray[np.float64]) -> NDArray[np.float64]:
+        """This tick's command again with the commanded twist scaled by ``share`` (0-1): the flange command
+        that moves the tool on from ``T_base_tool`` (the pose the last :meth:`step` moved on from) at that
+        slower twist, which the next step's acceleration limits then start from."""
+        self._twist = tuple(share * v for v in self._twist)
+        return self._moved(T_base_tool, dt)
+
     def _moved(self, T_base_tool: NDArray[np.float64], dt: float) -> NDArray[np.float64]:
         """The flange command that moves the tool on from ``T_base_tool`` at the commanded twist for ``dt``."""
         vx, vy, vz, ox, oy, oz = self._twist

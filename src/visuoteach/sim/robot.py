@@ -83,6 +83,16 @@ class SimRobot:
         return self._model.vmax.copy()
 
     @property
+    def joint_acceleration_limits(self) -> NDArray[np.float64] | None:
+        """The joint servo's acceleration limits (rad/s^2), shape (7,), where it has some (the realistic
+        world's FRI servo, :mod:`visuoteach.sim.dynamics`); None for the ideal world's, which reaches any
+        set-point within its tick."""
+        dyn = self._arm.dynamics
+        if dyn is None or dyn.servo is None:
+            return None
+        return np.asarray(dyn.servo.accel_max_rad_s2, dtype=float).copy()
+
+    @property
     def T_ee_tool(self) -> NDArray[np.float64]:
         return self._arm.T_ee_tool.copy()
 
@@ -117,6 +127,11 @@ class SimRobot:
         self.cell.set_arm_target(self.name, q)
 
     def command_flange(self, T_base_ee: NDArray[np.float64]) -> None:
+        self.command_joints(self.flange_solution(T_base_ee))
+
+    def flange_solution(self, T_base_ee: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The joint set-point :meth:`command_flange` would command for ``T_base_ee`` now (from the last
+        set-point, the redundancy resolved towards :attr:`rest_q`), without commanding it; raises as it."""
         T = se3.as_pose(T_base_ee, f"robot {self.name}: flange command")
         q0 = self.cell.arm_target(self.name)
         # The rest posture shapes the elbow, not the flange's spin: joint 7 is left where the last command
@@ -132,7 +147,13 @@ class SimRobot:
                 f"robot {self.name}: flange pose out of reach (inverse kinematics residual "
                 f"{res.position_error_m * 1e3:.2f} mm, {np.degrees(res.rotation_error_rad):.2f} deg)"
             )
-        self.command_joints(res.q)
+        self._check_limits(res.q)
+        return res.q
+
+    @property
+    def joint_set_point(self) -> NDArray[np.float64]:
+        """The joint set-point last commanded (rad), shape (7,)."""
+        return np.asarray(self.cell.arm_target(self.name), dtype=float).copy()
 
     def inverse_kinematics(self, T_base_ee: NDArray[np.float64], q_seed: NDArray[np.float64]) -> NDArray[np.float64]:
         """Joint positions (rad, shape (7,)) that put the flange at ``T_base_ee`` by the robot's own model,
