@@ -107,7 +107,14 @@ class PlanningRobot(RobotDriver, Protocol):
     """A robot driver that also lets the task loop plan with its own kinematic model: start postures and
     programmed moves are solved by the inverse kinematics its flange commands use, and its redundancy (a
     7-joint arm's elbow) is resolved towards a rest posture the loop may set. A real arm's adapter that
-    takes flange commands has this model already (the KUKA LBR's through our DH table and IK)."""
+    takes flange commands has this model already (the KUKA LBR's through our DH table and IK).
+
+    Optionally, a robot whose servo accelerates within limits (a real arm's) also gives
+    ``joint_acceleration_limits`` (rad/s^2, shape (n_joints,)), ``flange_solution(T_base_ee)`` (the joints
+    ``command_flange`` would set, without moving) and ``joint_set_point`` (the last commanded joints): the
+    executor then keeps its approaches and its references' clocks inside the joints' limits
+    (:data:`~visuoteach.control.executor.APPROACH_JOINT_SHARE`). :class:`~visuoteach.sim.robot.SimRobot`
+    gives them in the realistic world."""
 
     #: Posture towards which flange commands resolve the redundancy (rad), shape (n_joints,).
     rest_q: NDArray[np.float64]
