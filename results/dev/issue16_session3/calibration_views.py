@@ -3,8 +3,9 @@ from dataclasses import replace
 from visuoteach.experiments.demo import DemoConfig
 from visuoteach.experiments.session import calibrate, open_cell
 from visuoteach.sim.world import World
+NS = (8, 16, 32)
 for seed in map(int, sys.argv[1:]):
-    for n in (8, 16):
+    for n in NS:
         setup = replace(DemoConfig.quick().setup, seed=seed, world=World.ideal(), calibration_views=n)
         s = open_cell(setup); t = time.perf_counter()
         rig = calibrate(s, setup, tempfile.mkdtemp())

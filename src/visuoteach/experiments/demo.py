@@ -116,15 +116,15 @@ class DemoConfig:
 
     @classmethod
     def quick(cls, seed: int = 0) -> DemoConfig:
-        """Fewer, shorter steps, every stage still run: 16 board views, 8 registration poses per arm (and in
+        """Fewer, shorter steps, every stage still run: 8 board views, 8 registration poses per arm (and in
         Task 1's task region), 1 trial per mode and registration, the sweep at twice demonstration speed
         only (the trials are at demonstration speed), 5 demonstrations as in the full run (from 3 the learnt
-        reference left the stitch 0.002-0.11 mm of the wall), 1 stitch (none at constant speed). (From 8
-        board views cell 7302's rig came out 1.6 px off in its principal point and 2.4 mrad in its
-        extrinsic rotation, and its Task 1 servo error was 1.6 mm; from 16, 0.33 px and 0.8 mrad, for 7 s
-        more: ``results/dev/issue16_session3/calibration_views_7301_7302.txt``.)"""
+        reference left the stitch 0.002-0.11 mm of the wall), 1 stitch (none at constant speed).
+        (More board views bring the rig's focal length and principal point in, not its extrinsic rotation:
+        0.08-2.4 mrad from 8, 16 and 32 views on cells 7301-7303, not falling with them, ``results/dev/issue16_session3/
+        calibration_views_7301_7303.txt``.)"""
         return cls(
-            setup=CellSetup(seed=seed, calibration_views=16, register_poses=8),
+            setup=CellSetup(seed=seed, calibration_views=8, register_poses=8),
             trajectory=TrajectoryConfig(trials=1, speeds=(2.0,), registration_poses=8, demo_seed=seed),
             demonstrations=5,
             stitches=1,
