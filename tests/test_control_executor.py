@@ -494,49 +494,55 @@ class _WithoutJointBound:
         return getattr(self._robot, name)
 
 
-def test_near_the_wrists_singularity_an_approach_keeps_the_joints_inside_their_limits():
-    """Why the joint-space bound of approaches (``APPROACH_JOINT_SHARE``): with joint 6 at 0.15 rad (the wrist
-    nearly stretched), a turn of the tool about its ``x`` at the approach's 0.5 rad/s asks joints 5 and 7 to
-    turn against each other with set-point accelerations several times the realistic FRI servo's limits; the
-    joints fall behind and the tool catches up fast. Bounded by the arm's own limits through its inverse
-    kinematics, the set-points stay near them and the tool stays slow (the turn takes longer)."""
+def _turn_near_the_wrists_singularity(bound: bool, T_start_target, times, **executor_kwargs):
+    """Arm A of the realistic FRI servo with joint 6 at 0.15 rad (the wrist nearly stretched) runs a reference
+    of the tool in its start frame, open loop, with the joint bound or without (``_WithoutJointBound``);
+    returns the run's result, its executor and every joint set-point commanded."""
     from visuoteach.experiments.postures import go_to
     from visuoteach.sim import SimClock, SimRobot, build_cell, sewing_cell
     from visuoteach.sim.dynamics import RobotWorld
 
+    cell = build_cell(sewing_cell("robots", seed=3, robots=RobotWorld(servo=True)))
+    robot, clock = SimRobot(cell, "A"), SimClock(cell)
+    q = cell.arms["A"].q_home.copy()
+    q[5] = 0.15
+    go_to(robot, clock, q)
+    clock.sleep_until(clock.now() + 0.5)
+    T_cam_base = se3.inv(cell.T_world_cam()) @ robot.true_T_world_base()
+    T_start = T_cam_base @ robot.state().T_base_ee @ robot.T_ee_tool
+    task = TaskReference((PrimitiveReference("p", (ToolTrack("A", times, T_start_target, frame="start"),)),))
+    set_points = []
+    command = robot.command_joints  # flange commands end here too
+
+    def recorded(q):
+        command(q)
+        set_points.append(np.asarray(q, dtype=float).copy())
+
+    robot.command_joints = recorded
+    ex = Executor(
+        {"A": robot if bound else _WithoutJointBound(robot)}, clock, lambda: [], tools={"A": "driver_a"},
+        T_cam_base={"A": T_cam_base}, servo=False, step_from_command=True, approach_angular_speed_rad_s=0.5,
+        safety=SafetyConfig(max_tool_speed_m_s=10.0), **executor_kwargs,
+    )  # fmt: skip
+    return ex.run(task, frames={"start": T_start}), ex, np.array(set_points), robot.joint_acceleration_limits
+
+
+def test_near_the_wrists_singularity_an_approach_keeps_the_joints_inside_their_limits():
+    """Why the joint-space bound of approaches (``APPROACH_JOINT_SHARE``): near the wrist's singularity a
+    turn of the tool about its ``x`` at the approach's 0.5 rad/s asks joints 5 and 7 to turn against each
+    other with set-point accelerations several times the realistic FRI servo's limits; the joints fall
+    behind and the tool catches up fast. Bounded by the arm's own limits through its inverse kinematics,
+    the set-points stay near them and the tool stays slow (the turn takes longer)."""
     got = {}
     for bound in (False, True):
-        cell = build_cell(sewing_cell("robots", seed=3, robots=RobotWorld(servo=True)))
-        robot, clock = SimRobot(cell, "A"), SimClock(cell)
-        q = cell.arms["A"].q_home.copy()
-        q[5] = 0.15
-        go_to(robot, clock, q)
-        clock.sleep_until(clock.now() + 0.5)
-        T_cam_base = se3.inv(cell.T_world_cam()) @ robot.true_T_world_base()
-        T_start = T_cam_base @ robot.state().T_base_ee @ robot.T_ee_tool
         T = np.stack([se3.from_rotvec([0.8, 0.0, 0.0])] * 11)
-        task = TaskReference((PrimitiveReference("p", (ToolTrack("A", np.linspace(0, 0.5, 11), T, frame="start"),)),))
-        set_points = []
-        command = robot.command_joints  # flange commands end here too
-
-        def recorded(q, command=command, set_points=set_points):
-            command(q)
-            set_points.append(np.asarray(q, dtype=float).copy())
-
-        robot.command_joints = recorded
-        ex = Executor(
-            {"A": robot if bound else _WithoutJointBound(robot)}, clock, lambda: [], tools={"A": "driver_a"},
-            T_cam_base={"A": T_cam_base}, servo=False, step_from_command=True, approach_angular_speed_rad_s=0.5,
-            approach_timeout_s=8.0, safety=SafetyConfig(max_tool_speed_m_s=10.0),
-        )  # fmt: skip
-        res = ex.run(task, frames={"start": T_start})
-        assert res.ok, res.outcomes[0].detail
-        acc = np.abs(np.diff(np.array(set_points), 2, axis=0)) / ex.dt**2
-        p = res.traces["A"].T_base_tool[:, :3, 3]
-        got[bound] = (
-            float((acc / robot.joint_acceleration_limits).max()),
-            float(np.max(np.linalg.norm(np.diff(p, axis=0), axis=1)) / ex.dt),
+        res, ex, set_points, amax = _turn_near_the_wrists_singularity(
+            bound, T, np.linspace(0, 0.5, 11), approach_timeout_s=8.0
         )
+        assert res.ok, res.outcomes[0].detail
+        acc = np.abs(np.diff(set_points, 2, axis=0)) / ex.dt**2
+        p = res.traces["A"].T_base_tool[:, :3, 3]
+        got[bound] = (float((acc / amax).max()), float(np.max(np.linalg.norm(np.diff(p, axis=0), axis=1)) / ex.dt))
     (acc_free, peak_free), (acc_bound, peak_bound) = got[False], got[True]
     assert acc_free > 4.0 and acc_bound < 2.0, got  # the driver's own IK resolves the elbow a little otherwise
     assert peak_bound < 0.02 < 0.1 < peak_free, got
@@ -548,40 +554,13 @@ def test_a_reference_that_turns_the_wrist_fast_is_slowed_to_the_joints_limits():
     bounds but asks joints 5 and 7 for accelerations far beyond the realistic FRI servo's: the joints fall
     centimetres behind and the executor stops. A robot that gives its limits has the reference played
     slower there, and its set-points stay near them."""
-    from visuoteach.experiments.postures import go_to
-    from visuoteach.sim import SimClock, SimRobot, build_cell, sewing_cell
-    from visuoteach.sim.dynamics import RobotWorld
-
     got = {}
     for bound in (False, True):
-        cell = build_cell(sewing_cell("robots", seed=3, robots=RobotWorld(servo=True)))
-        robot, clock = SimRobot(cell, "A"), SimClock(cell)
-        q = cell.arms["A"].q_home.copy()
-        q[5] = 0.15
-        go_to(robot, clock, q)
-        clock.sleep_until(clock.now() + 0.5)
-        T_cam_base = se3.inv(cell.T_world_cam()) @ robot.true_T_world_base()
-        T_start = T_cam_base @ robot.state().T_base_ee @ robot.T_ee_tool
         t = np.linspace(0.0, 0.8, 81)
-        T = se3.from_rotvec(np.outer(t, [1.0, 0.0, 0.0]))
-        task = TaskReference((PrimitiveReference("p", (ToolTrack("A", t, T, frame="start"),)),))
-        set_points = []
-        command = robot.command_joints
-
-        def recorded(q, command=command, set_points=set_points):
-            command(q)
-            set_points.append(np.asarray(q, dtype=float).copy())
-
-        robot.command_joints = recorded
-        ex = Executor(
-            {"A": robot if bound else _WithoutJointBound(robot)}, clock, lambda: [], tools={"A": "driver_a"},
-            T_cam_base={"A": T_cam_base}, servo=False, step_from_command=True, approach_angular_speed_rad_s=0.5,
-            safety=SafetyConfig(max_tool_speed_m_s=10.0),
-        )  # fmt: skip
-        res = ex.run(task, frames={"start": T_start})
+        res, ex, set_points, amax = _turn_near_the_wrists_singularity(bound, se3.from_rotvec(np.outer(t, [1, 0, 0])), t)
         # After the first ticks (where the flange commands' null-space pull starts the elbow, bound or not).
-        acc = np.abs(np.diff(np.array(set_points[20:]), 2, axis=0)) / ex.dt**2
-        got[bound] = (res.outcomes[0], float((acc / robot.joint_acceleration_limits).max()))
+        acc = np.abs(np.diff(set_points[20:], 2, axis=0)) / ex.dt**2
+        got[bound] = (res.outcomes[0], float((acc / amax).max()))
     (free, _), (held, acc_held) = got[False], got[True]
     assert not free.ok and free.reason == "divergence", free.detail
     # Near the bound's half of the limits: its joints are the robot's inverse kinematics', the driver's
