@@ -243,10 +243,9 @@ def test_summary_and_figures(one_stitch, learnt, tmp_path):
     margin, learnt = summary["reference_clearance_m"], summary["learnt_clearance_m"]
     assert all(np.isfinite(v) for v in margin.values()), margin
     assert any("holder driver_a" in k for k in margin) and any("holder driver_b" in k for k in margin), margin
-    # This cheap model (three demonstrations) lets its needle wander by millimetres in the wall: more than an
-    # aiming error, so it is not held to the design's placement (refine_on_design's own tests hold one), and
-    # the reproduced path is the learnt one, which the report says.
-    assert summary["design_hold"].endswith("reproduced as learnt"), summary["design_hold"]
+    # By default the learnt path is reproduced as it is (refine_on_design's own tests hold one to the design),
+    # and the report says so.
+    assert summary["design_hold"].startswith("not asked"), summary["design_hold"]
     assert learnt == margin, (learnt, margin)
     for p in plot_results(one_stitch, one_stitch, tmp_path):
         assert (tmp_path / p.split("/")[-1]).stat().st_size > 1000

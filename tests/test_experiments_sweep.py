@@ -113,7 +113,7 @@ def test_a_cell_line_carries_its_figures_and_the_learnt_paths_clearance(tmp_path
     assert line["reference_clearance_m"] == {"1": 2e-4}
 
 
-def test_as_learnt_reproduces_the_learnt_needle_path_in_every_cell(monkeypatch, tmp_path):
+def test_hold_to_design_reaches_every_cell(monkeypatch, tmp_path):
     from visuoteach.cli import main
 
     seen = []
@@ -124,7 +124,7 @@ def test_as_learnt_reproduces_the_learnt_needle_path_in_every_cell(monkeypatch, 
         return {"summary": summarise_cells(cells)}
 
     monkeypatch.setattr("visuoteach.experiments.sweep.run_sweep", fake_sweep)
-    for flag, held in (([], True), (["--as-learnt"], False)):
+    for flag, held in (([], False), (["--hold-to-design"], True)):
         assert main(["experiment", "sewing", "--cells", "2", "--stitches", "1", "-o", str(tmp_path), *flag]) == 0
         cfg = seen.pop()
         assert cfg.demo.hold_to_design is held and all(cfg.for_cell(s).hold_to_design is held for s in cfg.seeds)

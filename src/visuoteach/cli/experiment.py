@@ -45,10 +45,10 @@ def experiment() -> None:
 )  # fmt: skip
 @click.option("--no-servo", is_flag=True, help="Open loop through the registration (the paper's baseline).")
 @click.option(
-    "--as-learnt",
+    "--hold-to-design",
     is_flag=True,
-    help="Reproduce the learnt needle path as it is (the paper's way); by default, where the needle is in the "
-    "wall it is held to the design's stitch placement with the most clearance, at the learnt pace.",
+    help="Where the needle is in the wall, hold it to the design's stitch placement with the most clearance, "
+    "at the learnt pace; by default the learnt needle path is reproduced as it is (the paper's way).",
 )
 @click.option(
     "--no-worker", is_flag=True, help="Run every stitch in this process (by default half go to a second one)."
@@ -77,14 +77,14 @@ def sewing(
     seed: int,
     camera_rate: float,
     no_servo: bool,
-    as_learnt: bool,
+    hold_to_design: bool,
     no_worker: bool,
     model: Path | None,
     output: Path,
 ) -> None:
     """Task 2: demonstrations seen by the cameras, learnt, and stitches reproduced by the robots."""
     if cells is not None:
-        _sweep(cells, seed, stitches, 0 if constant is None else constant, output, world, as_learnt)
+        _sweep(cells, seed, stitches, 0 if constant is None else constant, output, world, hold_to_design)
         return
     constant = 2 if constant is None else constant
     from visuoteach.experiments.session import CellSetup
@@ -94,7 +94,7 @@ def sewing(
     cfg = ExperimentConfig(
         demos=demos,
         sewing=SewingConfig(
-            stitches=stitches, first=first, seed=seed, servo=not no_servo, hold_to_design=not as_learnt
+            stitches=stitches, first=first, seed=seed, servo=not no_servo, hold_to_design=hold_to_design
         ),
         constant_stitches=constant,
         setup=CellSetup(camera_rate_hz=camera_rate, world=world),
@@ -124,7 +124,9 @@ def sewing(
     console.print(f"wrote {output / 'sewing.json'} and {len(summary['figures'])} figures")
 
 
-def _sweep(cells: str, seed: int, stitches: int, constant: int, output: Path, world, as_learnt: bool = False) -> None:
+def _sweep(
+    cells: str, seed: int, stitches: int, constant: int, output: Path, world, hold_to_design: bool = False
+) -> None:
     """``experiment sewing --cells``: the main job on each cell, one line per cell as it ends."""
     import os
     import time
@@ -136,7 +138,9 @@ def _sweep(cells: str, seed: int, stitches: int, constant: int, output: Path, wo
     from visuoteach.experiments.demo import DemoConfig
 
     quick = DemoConfig.quick()
-    demo = dataclasses.replace(quick, setup=dataclasses.replace(quick.setup, world=world), hold_to_design=not as_learnt)
+    demo = dataclasses.replace(
+        quick, setup=dataclasses.replace(quick.setup, world=world), hold_to_design=hold_to_design
+    )
     cfg = SweepConfig(seeds=seeds, stitches=stitches, constant_stitches=constant, demo=demo)
     t0 = time.perf_counter()
 

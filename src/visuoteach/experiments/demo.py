@@ -90,7 +90,7 @@ class DemoConfig:
         design's grasp.
     hold_to_design : bool
         Task 2's learnt needle held to the design's stitch placement where it is in the wall
-        (:attr:`~visuoteach.experiments.stitches.SewingConfig.hold_to_design`, the default); False
+        (:attr:`~visuoteach.experiments.stitches.SewingConfig.hold_to_design`); False, the default,
         reproduces it as learnt, the paper's way.
     """
 
@@ -100,7 +100,7 @@ class DemoConfig:
     stitches: int = 8
     constant_stitches: int = 1
     measure_grasp: bool = True
-    hold_to_design: bool = True
+    hold_to_design: bool = False
 
     @property
     def seed(self) -> int:

@@ -159,9 +159,11 @@ class SewingConfig:
         :data:`~visuoteach.control.kalman.OFFSET_DRIFT`); False: the paper's filter.
     hold_to_design : bool
         Where the learnt needle is in the wall, hold it to the design's stitch placement with the most
-        clearance, at the learnt pace (:func:`~visuoteach.experiments.stitch_refinement.refine_on_design`):
-        the default, beyond the paper. False reproduces the learnt path as it is (the paper's way, and the
-        person's aim with it).
+        clearance, at the learnt pace (:func:`~visuoteach.experiments.stitch_refinement.refine_on_design`),
+        beyond the paper. False, the default, reproduces the learnt path as it is (the paper's way): the
+        demonstrations were seen through the same rig as the reproduction, so the learnt path carries that
+        rig's bias and copying it cancels much of it, where the design's placement in the measured frame
+        does not (ideal cell 7307: 4 of 10 stitches held, 8 of 10 as learnt, the same seeds).
     """
 
     stitches: int = 8
@@ -177,7 +179,7 @@ class SewingConfig:
     executor_kwargs: dict = field(default_factory=dict)
     measure_grasp: bool = True
     offset_drift: bool = False
-    hold_to_design: bool = True
+    hold_to_design: bool = False
 
     def __post_init__(self) -> None:
         if self.stitches < 1 or self.first < 0:
