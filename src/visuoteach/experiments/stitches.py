@@ -17,8 +17,8 @@ at :func:`~visuoteach.experiments.needle_grasp.needle_view_pose`, away from the 
 there by vision and the holder returns to its start); the executor runs the task's primitives
 (:func:`~visuoteach.control.taskref.task_reference`; with ``SewingConfig.hold_to_design`` the needle held to
 the design's placement in the wall, :func:`~visuoteach.experiments.stitch_refinement.refine_on_design`) under
-servoing, in the
-frame ``T_cam_mandrel @ T_mandrel_stitch(pair) @ inv(T_mandrel_stitch(0))`` from the tracked mandrel.
+servoing, in the frame ``T_cam_mandrel @ T_mandrel_stitch(pair) @ inv(T_mandrel_stitch(0))`` from the tracked
+mandrel.
 Between primitives the grasps follow the handovers (the new holder's grasp from the two drivers' tracked
 poses while both hold the needle, :func:`handover_grasps`). The harness logs the ground truth and judges the
 stitch (the simulator's sewing check, :func:`~visuoteach.sim.check_stitch`); an executor abort fails the
